@@ -1,0 +1,1 @@
+"""Video ingest: discovery, PyAV decoding, GoPro GPMF telemetry, poses and the frame catalog."""

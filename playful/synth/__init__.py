@@ -1,0 +1,1 @@
+"""The embedded synthetic GoPro world: play and task recordings with exact ground truth."""
