@@ -1,0 +1,90 @@
+"""The ``play`` command line: thin Typer commands over the Python API, same parameter names."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import typer
+from rich.console import Console
+from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
+from rich.table import Table
+
+from playful import __version__
+
+app = typer.Typer(
+    help="playful: turn play videos into pose-labelled training data, and make a synthetic GoPro world to test it on.",
+    no_args_is_help=True,
+    add_completion=False,
+    pretty_exceptions_enable=False,
+)
+console = Console(stderr=True)
+
+
+def fail(message: str, code: int = 2) -> None:
+    console.print(f"[bold red]error:[/] {message}")
+    raise typer.Exit(code)
+
+
+def _version(value: bool) -> None:
+    if value:
+        typer.echo(f"playful {__version__}")
+        raise typer.Exit()
+
+
+@app.callback()
+def main(version: bool = typer.Option(False, "--version", callback=_version, is_eager=True,
+                                      help="Print the version and exit.")) -> None:
+    """playful: play videos -> frame catalog -> WebDataset shards -> representations."""
+
+
+@app.command()
+def synth(
+    out: Path = typer.Argument(..., help="Output folder; recordings go to OUT/<env>/GX01NNNN.MP4."),
+    kind: str = typer.Option("play", help="What is recorded: play (undirected), push or stack (expert demonstrations)."),
+    recordings: int = typer.Option(4, min=1, help="Number of recordings to make."),
+    seconds: float = typer.Option(20.0, help="Length of a play recording in seconds; for push/stack the upper bound of a demonstration."),
+    fps: float = typer.Option(10.0, help="Video frame rate in frames/s (e.g. 29.97)."),
+    size: str = typer.Option("320x240", help="Frame size WIDTHxHEIGHT in pixels; both even."),
+    codec: str = typer.Option("h264", help="Video codec: h264 or hevc."),
+    env: str = typer.Option("kitchen,office,garage,lounge", help="Environment name(s), comma-separated; recordings cycle through them."),
+    seed: int = typer.Option(0, help="Random seed; the same seed gives identical trajectories and pixels."),
+    chapter_seconds: float = typer.Option(None, help="Split recordings into GoPro chapters (GX01, GX02, ...) of this many seconds. Default: no split."),
+    fisheye: bool = typer.Option(False, help="Render with a fisheye lens (cv2.fisheye model) instead of a pinhole."),
+    hfov: float = typer.Option(90.0, help="Horizontal field of view in degrees."),
+    imu_rate: float = typer.Option(200.0, help="ACCL and GYRO sample rate in Hz."),
+    workers: int = typer.Option(0, help="Worker processes; 0 means one per CPU core."),
+    overwrite: bool = typer.Option(False, help="Replace a synth run with other options already in OUT."),
+    quiet: bool = typer.Option(False, "--quiet", "-q", help="No progress bar or summary."),
+) -> None:
+    """Make synthetic GoPro recordings with exact ground truth (poses, IMU, gripper)."""
+    from playful.synth import SynthConfig
+    from playful.synth import synth as run_synth
+    from playful.synth.config import parse_size
+
+    try:
+        config = SynthConfig(out=out, kind=kind, recordings=recordings, seconds=seconds, fps=fps,
+                             size=parse_size(size), codec=codec, env=tuple(e.strip() for e in env.split(",") if e.strip()),
+                             seed=seed, chapter_seconds=chapter_seconds, fisheye=fisheye, hfov=hfov,
+                             imu_rate=imu_rate, workers=workers, overwrite=overwrite)
+        with _progress(quiet) as progress:
+            task = progress.add_task("synth", total=recordings)
+            summary = run_synth(config, on_recording=lambda r: progress.advance(task))
+    except ValueError as err:
+        fail(str(err))
+    if not quiet:
+        table = Table(title=f"play synth -> {summary.out}")
+        for col in ("recordings", "frames", "video s", "wall s", "frames/s"):
+            table.add_column(col, justify="right")
+        video_s = sum(r.seconds for r in summary.recordings)
+        table.add_row(str(len(summary.recordings)), str(summary.frames), f"{video_s:.1f}",
+                      f"{summary.seconds:.1f}", f"{summary.frames_per_second:.1f}")
+        console.print(table)
+
+
+def _progress(quiet: bool) -> Progress:
+    return Progress(TextColumn("[bold]{task.description}"), BarColumn(), MofNCompleteColumn(),
+                    TimeElapsedColumn(), TimeRemainingColumn(), console=console, disable=quiet)
+
+
+if __name__ == "__main__":
+    app()
