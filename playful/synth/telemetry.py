@@ -9,7 +9,6 @@ GoPro files therefore handles these, and the tests check both against the truth.
 
 from __future__ import annotations
 
-import numpy as np
 
 from playful.ingest.camera_axes import cori_from_world_from_camera, opencv_to_imu
 from playful.ingest.telemetry import SensorSeries
