@@ -60,12 +60,14 @@ def synth(
     from playful.synth import SynthConfig
     from playful.synth import synth as run_synth
     from playful.synth.config import parse_size
+    from playful.synth.generate import prepare_output
 
     try:
         config = SynthConfig(out=out, kind=kind, recordings=recordings, seconds=seconds, fps=fps,
                              size=parse_size(size), codec=codec, env=tuple(e.strip() for e in env.split(",") if e.strip()),
                              seed=seed, chapter_seconds=chapter_seconds, fisheye=fisheye, hfov=hfov,
                              imu_rate=imu_rate, workers=workers, overwrite=overwrite)
+        prepare_output(config)  # before the progress bar: a bad OUT is reported alone
         with _progress(quiet) as progress:
             task = progress.add_task("synth", total=recordings)
             summary = run_synth(config, on_recording=lambda r: progress.advance(task))

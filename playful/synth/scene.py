@@ -1,7 +1,7 @@
 """What the synthetic world is made of: plain, typed scene records.
 
 The renderer (``render.py``) draws a :class:`Scene` for one :class:`FrameState`;
-the motion scripts (``motion.py``, ``tasks.py``) read the scene's layout to plan
+the motion scripts (``play.py``, ``tasks.py``, via ``motion.make_episode``) read the scene's layout to plan
 camera paths; ``environments.py`` builds scenes from an environment name.
 
 World frame: z up, metres. The room is the axis-aligned box
@@ -73,12 +73,16 @@ class Primitive:
 class Marker:
     """A flat black-and-white square fixed to a surface, with exactly known corners.
 
-    ``corners`` are the four world points (counter-clockwise seen from the front).
-    Tests project them through the ground-truth pose and find them in the pixels.
+    ``corners`` are the four world points (counter-clockwise seen from the front)
+    of the black square; they must form a square. A white margin ``border`` times
+    the side wide surrounds it, in the same plane. Place a marker a few millimetres
+    in front of its wall. Tests project the corners through the ground-truth pose
+    and find them in the pixels.
     """
 
     name: str
     corners: tuple[tuple[float, float, float], ...]
+    border: float = 0.25
 
 
 @dataclass(frozen=True)
@@ -122,6 +126,16 @@ class Scene:
     markers: tuple[Marker, ...] = ()
     lighting: Lighting = field(default_factory=Lighting)
     grabber: Grabber = field(default_factory=Grabber)
+    # Layout hints from environments.make_scene, for the motion scripts (all world metres):
+    # the task surface's height (0 = floor; None: unknown, use what objects[0] stands on),
+    # its usable top (x0, y0, x1, y1), where a push/stack demonstration's camera may
+    # start (x0, y0, x1, y1 on the floor, clear of furniture, about 1.15 m behind
+    # objects[0] as seen from the target or objects[1]), and the furniture tops things
+    # can rest on (x0, y0, x1, y1, z); the open floor (z = 0) is not listed.
+    work_surface_z: float | None = None
+    work_region: tuple[float, float, float, float] | None = None
+    start_region: tuple[float, float, float, float] | None = None
+    support_surfaces: tuple[tuple[float, float, float, float, float], ...] = ()
 
     def initial_object_poses(self) -> np.ndarray:
         """(K, 4, 4) object-to-world poses at the start."""

@@ -1,54 +1,16 @@
-"""Fixtures for the GoPro telemetry tests: the real sample files and the reference parser."""
+"""Fixtures for the GoPro telemetry tests: the raw sample payloads, the reference parser on buffers."""
 
 from __future__ import annotations
-
-from pathlib import Path
 
 import numpy as np
 import pytest
 
-# ../shared/fixtures/gopro relative to the repository root
-GOPRO_DIR = Path(__file__).resolve().parents[2].parent / "shared" / "fixtures" / "gopro"
 RAW_FILES = ("hero5", "hero6", "hero6+ble", "karma", "Fusion")
-
-
-@pytest.fixture(scope="session")
-def gopro_dir() -> Path:
-    if not (GOPRO_DIR / "karma.mp4").is_file():
-        pytest.skip(f"GoPro sample files not found in {GOPRO_DIR}")
-    return GOPRO_DIR
 
 
 @pytest.fixture(scope="session")
 def raw_payloads(gopro_dir) -> dict[str, bytes]:
     return {name: (gopro_dir / f"{name}.raw").read_bytes() for name in RAW_FILES}
-
-
-@pytest.fixture(scope="session")
-def reference():
-    """GoPro's C parser (py-gpmf-parser); tests that compare against it skip without it."""
-    return pytest.importorskip("py_gpmf_parser")
-
-
-@pytest.fixture(scope="session")
-def ref_extract(reference):
-    """``ref_extract(path, fourcc) -> (values, times)`` via GoProTelemetryExtractor."""
-    from py_gpmf_parser.gopro_telemetry_extractor import GoProTelemetryExtractor
-
-    cache: dict = {}
-
-    def extract(path, fourcc):
-        key = (str(path), fourcc)
-        if key not in cache:
-            ex = GoProTelemetryExtractor(str(path))
-            ex.open_source()
-            try:
-                cache[key] = ex.extract_data(fourcc)
-            finally:
-                ex.close()
-        return cache[key]
-
-    return extract
 
 
 @pytest.fixture(scope="session")

@@ -1,0 +1,44 @@
+"""Fixtures for every test: the real GoPro sample files and GoPro's reference parser."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+
+# ../shared/fixtures/gopro relative to the repository root
+GOPRO_DIR = Path(__file__).resolve().parents[1].parent / "shared" / "fixtures" / "gopro"
+
+
+@pytest.fixture(scope="session")
+def gopro_dir() -> Path:
+    if not (GOPRO_DIR / "karma.mp4").is_file():
+        pytest.skip(f"GoPro sample files not found in {GOPRO_DIR}")
+    return GOPRO_DIR
+
+
+@pytest.fixture(scope="session")
+def reference():
+    """GoPro's C parser (py-gpmf-parser); tests that compare against it skip without it."""
+    return pytest.importorskip("py_gpmf_parser")
+
+
+@pytest.fixture(scope="session")
+def ref_extract(reference):
+    """``ref_extract(path, fourcc) -> (values, times)`` via GoProTelemetryExtractor."""
+    from py_gpmf_parser.gopro_telemetry_extractor import GoProTelemetryExtractor
+
+    cache: dict = {}
+
+    def extract(path, fourcc):
+        key = (str(path), fourcc)
+        if key not in cache:
+            ex = GoProTelemetryExtractor(str(path))
+            ex.open_source()
+            try:
+                cache[key] = ex.extract_data(fourcc)
+            finally:
+                ex.close()
+        return cache[key]
+
+    return extract

@@ -1,0 +1,61 @@
+"""The ``play`` command line, driven through Typer's CliRunner."""
+
+from __future__ import annotations
+
+import json
+
+from typer.testing import CliRunner
+
+from playful.cli import app
+
+runner = CliRunner()
+
+
+def test_help_lists_only_working_commands():
+    result = runner.invoke(app, ["--help"])
+    assert result.exit_code == 0
+    commands = result.output.split("Commands")[1]
+    assert "synth" in commands
+    for later in ("ingest", "shard", "train", "eval", "demo"):
+        assert later not in commands
+
+
+def test_every_option_of_synth_is_explained():
+    result = runner.invoke(app, ["synth", "--help"], env={"COLUMNS": "240"})
+    assert result.exit_code == 0
+    for option in ("--kind", "--recordings", "--seconds", "--fps", "--size", "--codec", "--env", "--seed",
+                   "--chapter-seconds", "--fisheye", "--hfov", "--imu-rate", "--workers", "--overwrite"):
+        assert option in result.output
+    assert "default: 320x240" in result.output and "frames/s" in result.output
+
+
+def test_synth_writes_a_run(tmp_path):
+    result = runner.invoke(app, ["synth", str(tmp_path / "v"), "--recordings", "2", "--seconds", "1",
+                                 "--env", "lab", "--workers", "1"])
+    assert result.exit_code == 0, result.output
+    manifest = json.loads((tmp_path / "v" / "synth.json").read_text())
+    assert [r["number"] for r in manifest["recordings"]] == [1, 2]
+    assert sorted(p.name for p in (tmp_path / "v" / "lab").glob("*.MP4")) == ["GX010001.MP4", "GX010002.MP4"]
+    assert "frames/s" in result.output  # the summary table
+
+
+def test_bad_arguments_fail_before_any_work(tmp_path):
+    for args, message in ((["--size", "321x240"], "even width"), (["--fps", "0"], "--fps"),
+                          (["--size", "big"], "WIDTHxHEIGHT"), (["--kind", "dance"], "play, push, stack")):
+        result = runner.invoke(app, ["synth", str(tmp_path / "v"), *args])
+        assert result.exit_code == 2, args
+        assert message in " ".join(result.output.split())
+    assert not (tmp_path / "v").exists()
+
+
+def test_unwritable_out_is_reported(tmp_path):
+    blocker = tmp_path / "file"
+    blocker.write_text("x")
+    result = runner.invoke(app, ["synth", str(blocker / "sub")])
+    assert result.exit_code == 2
+    assert "is not writable" in " ".join(result.output.split())
+
+
+def test_version():
+    result = runner.invoke(app, ["--version"])
+    assert result.exit_code == 0 and result.output.startswith("playful ")
