@@ -1,12 +1,13 @@
-"""Shared test scenes and measurements for the synth motion tests."""
+"""Shared test scenes and measurements for the synth tests: motion scenes, marker projection and detection."""
 
 from __future__ import annotations
 
 from dataclasses import dataclass, fields
 
+import cv2
 import numpy as np
 
-from playful.synth.scene import Material, Primitive, Scene, translation_pose
+from playful.synth.scene import Intrinsics, Material, Primitive, Scene, translation_pose
 
 GREY = Material((0.5, 0.5, 0.5))
 TABLE_TOP = 0.75
@@ -45,3 +46,40 @@ def grasp_points(scene: Scene, T_wc: np.ndarray) -> np.ndarray:
 
 def pitch_deg(T_wc: np.ndarray) -> np.ndarray:
     return np.degrees(np.arcsin(-T_wc[:, 2, 2]))  # optical axis below the horizon
+
+
+def project(points: np.ndarray, T_wc: np.ndarray, intr: Intrinsics) -> np.ndarray:
+    """World points (N, 3) -> pixels (N, 2) by OpenCV, through world-to-camera inv(T_wc)."""
+    T_cw = np.linalg.inv(T_wc)
+    rvec, tvec = cv2.Rodrigues(T_cw[:3, :3])[0], T_cw[:3, 3]
+    pts = np.asarray(points, float).reshape(-1, 1, 3)
+    if intr.model == "fisheye":
+        uv, _ = cv2.fisheye.projectPoints(pts, rvec, tvec, intr.K, np.asarray(intr.dist, float))
+    else:
+        uv, _ = cv2.projectPoints(pts, rvec, tvec, intr.K, np.asarray(intr.dist, float))
+    return uv.reshape(-1, 2)
+
+
+def find_black_square(rgb: np.ndarray, around: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Four sub-pixel corners and the (H, W) bool mask of the dark blob amid the points ``around``.
+
+    The threshold is halfway between the black square and its white border, both
+    measured in a window a little larger than ``around``.
+    """
+    grey = cv2.cvtColor(rgb, cv2.COLOR_RGB2GRAY).astype(np.float32)
+    (u0, v0), (u1, v1) = around.min(axis=0), around.max(axis=0)
+    pad = 0.3 * max(u1 - u0, v1 - v0)
+    window = grey[max(0, int(v0 - pad)):int(v1 + pad) + 1, max(0, int(u0 - pad)):int(u1 + pad) + 1]
+    lo, hi = np.percentile(window, 3), np.percentile(window, 97)
+    _, labels = cv2.connectedComponents((grey < (lo + hi) / 2).astype(np.uint8))
+    near = around.mean(axis=0)
+    blob = (labels == labels[round(near[1]), round(near[0])]).astype(np.uint8)
+    contour = max(cv2.findContours(blob, cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_NONE)[0], key=cv2.contourArea)
+    for eps in np.linspace(0.01, 0.1, 40):
+        quad = cv2.approxPolyDP(contour, eps * cv2.arcLength(contour, True), True)
+        if len(quad) == 4:
+            break
+    assert len(quad) == 4, "the dark blob is not a quadrilateral"
+    crit = (cv2.TERM_CRITERIA_EPS | cv2.TERM_CRITERIA_COUNT, 100, 1e-4)
+    corners = cv2.cornerSubPix(grey, quad.reshape(-1, 1, 2).astype(np.float32), (4, 4), (-1, -1), crit)
+    return corners.reshape(4, 2), blob.astype(bool)

@@ -15,6 +15,8 @@ from playful.synth import SynthConfig, synth
 from playful.synth.environments import make_scene
 from playful.synth.motion import make_episode
 from playful.synth.recording import recording_rngs
+from playful.synth.scene import Intrinsics
+from tests.synth.helpers import find_black_square, project
 
 FPS = 10
 
@@ -66,6 +68,42 @@ def test_tum_is_the_episode_that_the_seed_makes(play_run):
     episode = make_episode(make_scene("kitchen", "play", scene_rng), "play", seconds=4.0, fps=FPS, rng=motion_rng)
     _, T = read_tum(folder / "GX010001.tum")
     assert np.abs(T - episode.T_wc).max() < 1e-9
+
+
+def read_intrinsics(path) -> Intrinsics:
+    d = json.loads(path.read_text())
+    return Intrinsics(d["width"], d["height"], d["fx"], d["fy"], d["cx"], d["cy"], d["model"], tuple(d["dist"]))
+
+
+def visible_markers(markers, T_wc, intr, min_side=20.0):
+    """Markers whose corners all project well inside the image, above the grabber, and big enough to measure."""
+    for m in markers:
+        corners = np.array(m["corners"])
+        depth = (np.linalg.inv(T_wc) @ np.c_[corners, np.ones(4)].T)[2]
+        if (depth < 0.3).any():
+            continue
+        uv = project(corners, T_wc, intr)
+        side = np.linalg.norm(uv - np.roll(uv, 1, axis=0), axis=1).min()
+        inside = (uv[:, 0] > 10).all() and (uv[:, 0] < intr.width - 10).all() and (uv[:, 1] > 10).all()
+        if inside and (uv[:, 1] < 0.6 * intr.height).all() and side >= min_side:
+            yield uv
+
+
+def test_marker_corners_in_the_video_are_where_the_written_truth_puts_them(tmp_path):
+    """Decoded pixels vs the TUM pose, intrinsics JSON and marker corners on disk: all within 1 px."""
+    synth(SynthConfig(out=tmp_path, recordings=1, seconds=10, fps=FPS, env=("kitchen",), seed=1))
+    folder = tmp_path / "kitchen"
+    frames, _ = decoded_frames(folder / "GX010001.MP4")
+    _, T = read_tum(folder / "GX010001.tum")
+    intr = read_intrinsics(folder / "GX010001.intrinsics.json")
+    markers = json.loads((folder / "GX010001.truth.json").read_text())["markers"]
+    errors = []
+    for rgb, T_wc in zip(frames, T):
+        for uv in visible_markers(markers, T_wc, intr):
+            found, _ = find_black_square(rgb, uv)
+            errors.append(np.linalg.norm(found[:, None] - uv[None], axis=2).min(axis=0).max())
+    assert len(errors) >= 10, "the recording should look at its wall markers"
+    assert max(errors) < 1.0, f"corner errors up to {max(errors):.2f} px"
 
 
 def test_gyro_integrates_to_the_tum_rotations(play_run):
