@@ -115,7 +115,7 @@ def write_chapter(path: Path, renderer: Renderer, episode: Episode, start: int, 
     t0 = episode.times[start]
     duration = (stop - start) / float(config.frame_rate)
     series = shift_series(episode_series(episode), t0, duration)
-    payloads = encode_payloads(series, duration=duration, payload_seconds=payload_seconds(float(config.frame_rate)),
+    payloads = encode_payloads(series, duration=duration, payload_seconds=payload_seconds(config.frame_rate, config.imu_rate),
                                device_name="playful synth")
     tmp = path.with_name(path.name + ".partial")
     render_s = encode_s = 0.0

@@ -9,6 +9,8 @@ GoPro files therefore handles these, and the tests check both against the truth.
 
 from __future__ import annotations
 
+from fractions import Fraction
+
 
 from playful.ingest.camera_axes import cori_from_world_from_camera, opencv_to_imu
 from playful.ingest.telemetry import SensorSeries
@@ -43,6 +45,19 @@ def shift_series(series: list[SensorSeries], start: float, duration: float) -> l
     return out
 
 
-def payload_seconds(fps: float) -> float:
-    """A whole number of frames per payload (1.001 s at 29.97), so CORI times round-trip exactly."""
-    return max(1, round(fps)) / fps
+def payload_seconds(fps: Fraction, imu_rate: float) -> float:
+    """Payload length holding whole numbers of frames and IMU samples, so all times round-trip exactly.
+
+    GPMF spreads a payload's samples evenly over its time span, so a payload
+    must hold a whole number of each stream's samples: 1 s at 10 fps and 200 Hz,
+    5.005 s at 29.97 fps and 200 Hz (150 frames, 1001 samples). Where no span of
+    up to 10 frame-second multiples fits both, frames win (IMU times then
+    carry up to a sample period of error, as on real cameras).
+    """
+    frames = max(1, round(fps))
+    rate = Fraction(imu_rate).limit_denominator(1000)
+    for k in range(1, 11):
+        span = Fraction(k * frames) / fps
+        if (span * rate).denominator == 1:
+            return float(span)
+    return float(Fraction(frames) / fps)

@@ -362,10 +362,16 @@ def object_poses(scene: Scene, events: list[Event], traj: Trajectory, times: np.
 
 def realise(scene: Scene, script: Script, *, duration: float, fps: float, imu_rate: float,
             rng: np.random.Generator) -> Episode:
-    """Sample a script's frames over [0, duration) at fps and its IMU at imu_rate."""
+    """Sample a script's frames at fps and its IMU at imu_rate over the same span.
+
+    The span is a whole number of frames, [0, frames / fps): each frame is shown
+    for 1 / fps, so the IMU covers the last frame's interval too, and telemetry
+    payloads cut at frame boundaries hold evenly spaced samples.
+    """
     traj = script.trajectory(random_wobble(rng))
-    times = np.arange(max(1, int(round(duration * fps)))) / fps
-    imu_times = np.arange(max(1, int(math.ceil(duration * imu_rate - 1e-9)))) / imu_rate
+    frames = max(1, int(round(duration * fps)))
+    times = np.arange(frames) / fps
+    imu_times = np.arange(max(1, int(math.ceil(frames / fps * imu_rate - 1e-9)))) / imu_rate
     gyro, accel = traj.imu(imu_times)
     phases: list[tuple[float, str]] = []
     for t, label in sorted(script.phases, key=lambda p: p[0]):

@@ -204,6 +204,23 @@ def test_task_kinds_codecs_and_fisheye(tmp_path, kind, codec, fisheye):
         assert grip[:, 1].min() < 0.5 and grip[:, 1].max() > 0.9  # it closes on the object and lets go
     intr = json.loads((folder / "GX010001.intrinsics.json").read_text())
     assert intr["model"] == ("fisheye" if fisheye else "pinhole")
+    # A demonstration lasts what its task needs, rarely whole seconds; the IMU still covers every frame.
+    gyro = read_telemetry(folder / "GX010001.MP4").series["GYRO"]
+    assert len(gyro.times) == n * 200 // FPS and np.allclose(gyro.times, np.arange(len(gyro.times)) / 200, atol=1e-6)
+
+
+def test_ntsc_frame_rate_keeps_frame_and_whole_payload_times_exact(tmp_path):
+    synth(SynthConfig(out=tmp_path, recordings=1, seconds=6.0, fps=30000 / 1001, env=("lab",)))
+    path = tmp_path / "lab" / "GX010001.MP4"
+    _, times = decoded_frames(path)
+    assert len(times) == 180 and np.allclose(times, np.arange(180) * 1001 / 30000)
+    series = read_telemetry(path).series
+    assert np.allclose(series["CORI"].times, times, atol=1e-6)
+    gyro_error = np.abs(series["GYRO"].times - np.arange(len(series["GYRO"].times)) / 200)
+    assert gyro_error[:1001].max() < 1e-6  # the first payload holds 5.005 s: 150 frames, 1001 samples
+    # The last, partial payload (1.001 s, 201 samples) cannot hold a whole number of both, and GPMF
+    # spreads a payload's samples evenly over its span: less than a sample period off, as on a camera.
+    assert gyro_error.max() < 1 / 200
 
 
 def test_refuses_to_mix_runs_without_overwrite(tmp_path):
