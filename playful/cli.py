@@ -6,7 +6,10 @@ from pathlib import Path
 
 import typer
 from rich.console import Console
-from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
+from rich.progress import (BarColumn, MofNCompleteColumn, Progress, ProgressColumn, TextColumn, TimeElapsedColumn,
+                           TimeRemainingColumn)
+from rich.markup import escape
+from rich.text import Text
 from rich.table import Table
 
 from playful import __version__
@@ -83,7 +86,68 @@ def synth(
         console.print(table)
 
 
-def _progress(quiet: bool) -> Progress:
+@app.command()
+def ingest(
+    videos: Path = typer.Argument(..., help="Folder of recordings (searched recursively) or one video file."),
+    out: Path = typer.Option(Path("catalog"), help="Catalog folder to write (see FORMAT.md)."),
+    fps: float = typer.Option(5.0, help="Kept frames per second of video: the first frame at or after each 1/fps step."),
+    size: int = typer.Option(256, help="Short side of the stored JPEGs in pixels; aspect kept, never upscaled."),
+    poses: str = typer.Option("auto", help="Pose source: auto (sidecar if present, else none), sidecar, vo (not available yet), none."),
+    action_norm: str = typer.Option("run-max", help="Action normalisation: run-max (divide each recording by its largest step), unit (directions), none."),
+    task: str = typer.Option("play", help="Task tag of these recordings, e.g. play, push, stack."),
+    env: str = typer.Option(None, help="Environment tag. Default: each recording's parent folder name."),
+    workers: int = typer.Option(0, help="Worker processes; 0 means one per CPU core."),
+    overwrite: bool = typer.Option(False, help="Re-ingest recordings already in the catalog, or rebuild a catalog made with other settings."),
+    quiet: bool = typer.Option(False, "--quiet", "-q", help="No progress bar or summary."),
+) -> None:
+    """Decode videos into a pose-labelled Parquet frame catalog (resumable; bad files are reported, not fatal)."""
+    from playful.ingest import IngestConfig
+    from playful.ingest.runner import plan_ingest, run_plan
+
+    try:
+        config = IngestConfig(videos=videos, out=out, fps=fps, size=size, poses=poses, action_norm=action_norm,
+                              task=task, env=env, workers=workers, overwrite=overwrite)
+        plan = plan_ingest(config)
+    except ValueError as err:
+        fail(str(err))
+    with _progress(quiet, frames=True) as progress:
+        bar = progress.add_task(f"ingest {len(plan.todo)} recordings", total=max(1, plan.estimated_frames))
+        summary = run_plan(plan, on_frames=lambda n: progress.advance(bar, n))
+    if not quiet:
+        _ingest_summary(summary)
+    if summary.failed:
+        raise typer.Exit(1)
+
+
+def _ingest_summary(summary) -> None:
+    table = Table(title=f"play ingest -> {summary.out}")
+    for col in ("ok", "failed", "skipped (done before)", "frames", "wall s", "frames/s"):
+        table.add_column(col, justify="right")
+    rate = summary.frames / summary.seconds if summary.seconds > 0 else 0.0
+    table.add_row(str(summary.ok), str(len(summary.failed)), str(summary.skipped), str(summary.frames),
+                  f"{summary.seconds:.1f}", f"{rate:.1f}")
+    console.print(table)
+    for row in summary.failed:
+        console.print(f"[red]failed[/] {escape(row['name'])}: {escape(str(row['error']))}", soft_wrap=True)
+
+
+class RateColumn(ProgressColumn):
+    """Items per second of a task, e.g. '412 frames/s'."""
+
+    def __init__(self, unit: str) -> None:
+        super().__init__()
+        self.unit = unit
+
+    def render(self, task) -> Text:
+        return Text(f"{task.speed:,.0f} {self.unit}/s" if task.speed else f"- {self.unit}/s")
+
+
+def _progress(quiet: bool, frames: bool = False) -> Progress:
+    """A bar on stderr: frames with their rate for ingest, items for the rest; ETA for both."""
+    if frames:
+        return Progress(TextColumn("[bold]{task.description}"), BarColumn(), MofNCompleteColumn(),
+                        RateColumn("frames"), TimeElapsedColumn(), TimeRemainingColumn(), console=console,
+                        disable=quiet)
     return Progress(TextColumn("[bold]{task.description}"), BarColumn(), MofNCompleteColumn(),
                     TimeElapsedColumn(), TimeRemainingColumn(), console=console, disable=quiet)
 

@@ -15,8 +15,9 @@ def test_help_lists_only_working_commands():
     result = runner.invoke(app, ["--help"])
     assert result.exit_code == 0
     commands = result.output.split("Commands")[1]
-    assert "synth" in commands
-    for later in ("ingest", "shard", "train", "eval", "demo"):
+    for working in ("synth", "ingest"):
+        assert working in commands
+    for later in ("shard", "train", "eval", "demo", "verify", "inspect"):
         assert later not in commands
 
 
@@ -59,3 +60,27 @@ def test_unwritable_out_is_reported(tmp_path):
 def test_version():
     result = runner.invoke(app, ["--version"])
     assert result.exit_code == 0 and result.output.startswith("playful ")
+
+
+def test_ingest_runs_reports_and_fails_on_bad_files(tmp_path):
+    videos = tmp_path / "videos"
+    assert runner.invoke(app, ["synth", str(videos), "--recordings", "1", "--seconds", "1", "--env", "lab",
+                               "-q"]).exit_code == 0
+    result = runner.invoke(app, ["ingest", str(videos), "--out", str(tmp_path / "cat"), "--fps", "5"],
+                           env={"COLUMNS": "200"})
+    assert result.exit_code == 0, result.output
+    assert "frames/s" in result.output and (tmp_path / "cat" / "recordings.parquet").exists()
+    (videos / "lab" / "broken.mp4").write_bytes(b"not a video at all")
+    result = runner.invoke(app, ["ingest", str(videos), "--out", str(tmp_path / "cat"), "--fps", "5"],
+                           env={"COLUMNS": "200"})
+    assert result.exit_code == 1
+    assert "broken.mp4" in result.output and "skipped" in result.output
+
+
+def test_ingest_bad_options_name_the_flag(tmp_path):
+    for args, message in ((["--fps", "0"], "--fps"), (["--poses", "magic"], "auto, sidecar, none, vo"),
+                          (["--action-norm", "max"], "run-max, unit, none"), (["--poses", "vo"], "not available yet")):
+        result = runner.invoke(app, ["ingest", str(tmp_path), *args])
+        assert result.exit_code == 2 and message in " ".join(result.output.split()), result.output
+    result = runner.invoke(app, ["ingest", str(tmp_path / "missing")])
+    assert result.exit_code == 2 and "does not exist" in result.output

@@ -1,0 +1,226 @@
+"""``play ingest``'s API: discover recordings, skip the finished ones, ingest the rest in worker processes.
+
+Usage::
+
+    from playful.ingest import IngestConfig, ingest
+    summary = ingest(IngestConfig(videos="videos/play", out="catalog", fps=5, size=256))
+    print(summary.ok, summary.failed)
+
+Reader (``decode``), stages (``pipeline``) and writer (``catalog``) live in their
+own modules; this one only distributes recordings over processes and keeps the
+catalog consistent across runs (``catalog.json``, ``state/``, ``recordings.parquet``).
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import multiprocessing
+import os
+import queue as queue_module
+import shutil
+import time
+from collections.abc import Callable
+from concurrent.futures import ProcessPoolExecutor
+from concurrent.futures.process import BrokenProcessPool
+from dataclasses import dataclass
+
+from playful.ingest import catalog as cat
+from playful.ingest.config import IngestConfig, settings_fingerprint
+from playful.ingest.decode import probe
+from playful.ingest.discover import Recording, discover
+from playful.ingest.pipeline import base_row, ingest_recording
+from playful.ingest.poses import POSE_SOURCES
+
+log = logging.getLogger(__name__)
+
+
+@dataclass(frozen=True)
+class IngestPlan:
+    config: IngestConfig
+    todo: tuple[Recording, ...]
+    skipped: tuple[Recording, ...]  # already in the catalog with the same settings
+    estimated_frames: int  # of ``todo``, from the containers' durations
+
+
+@dataclass(frozen=True)
+class IngestSummary:
+    out: object
+    rows: tuple[dict, ...]  # this run's recordings (todo only)
+    skipped: int
+    seconds: float
+
+    @property
+    def ok(self) -> int:
+        return sum(r["status"] == "ok" for r in self.rows)
+
+    @property
+    def failed(self) -> tuple[dict, ...]:
+        return tuple(r for r in self.rows if r["status"] != "ok")
+
+    @property
+    def frames(self) -> int:
+        return sum(r.get("frames_kept") or 0 for r in self.rows)
+
+
+def plan_ingest(config: IngestConfig) -> IngestPlan:
+    """Check the inputs and the catalog, then sort recordings into to-do and done. No decoding."""
+    if not config.videos.exists():
+        raise ValueError(f"{config.videos} does not exist; give a folder of videos (or one video file)")
+    if config.poses == "vo":
+        POSE_SOURCES["vo"](())  # says it is not available yet, before any work
+    recordings = discover(config.videos, env=config.env, task=config.task)
+    prepare_catalog(config)
+    todo, skipped = [], []
+    for rec in recordings:
+        (skipped if is_done(config, rec) else todo).append(rec)
+    return IngestPlan(config, tuple(todo), tuple(skipped), sum(estimate_frames(r, config) for r in todo))
+
+
+def prepare_catalog(config: IngestConfig) -> None:
+    """Create or check ``catalog.json``; refuse other catalog-wide settings unless ``overwrite``."""
+    out = config.out
+    if out.exists() and not out.is_dir():
+        raise ValueError(f"--out {out} exists and is not a folder")
+    meta_path = out / cat.CATALOG_JSON
+    wanted = {"format": cat.FORMAT} | config.catalog_settings()
+    if meta_path.exists():
+        try:
+            found = json.loads(meta_path.read_text())
+        except ValueError as err:
+            raise ValueError(f"{meta_path} is not valid JSON ({err}); pass --overwrite to start afresh") from err
+        if found != wanted:
+            if not config.overwrite:
+                diff = {k: found.get(k) for k in wanted if found.get(k) != wanted[k]}
+                raise ValueError(f"catalog {out} was made with other settings {diff}; "
+                                 "choose another --out or pass --overwrite to rebuild it")
+            for name in (cat.FRAMES_DIR, cat.STATE_DIR):
+                shutil.rmtree(out / name, ignore_errors=True)
+            (out / cat.RECORDINGS_FILE).unlink(missing_ok=True)
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+        cat.write_json_atomic(meta_path, wanted)
+    except OSError as err:
+        raise ValueError(f"--out {out} is not writable: {err.strerror or err}") from err
+    removed = cat.remove_partials(out)
+    if removed:
+        log.info("removed %d temporary files left by an interrupted run", removed)
+
+
+def is_done(config: IngestConfig, rec: Recording) -> bool:
+    if config.overwrite:
+        return False
+    try:
+        row = json.loads(cat.state_path(config.out, rec.id).read_text())
+        settings = json.loads(row["settings"])
+    except (OSError, ValueError, KeyError):
+        return False
+    wanted = settings_fingerprint(config.recording_settings(rec.env, rec.task))
+    return (row.get("status") == "ok" and settings.get("fingerprint") == wanted
+            and row.get("source_files") == [str(p) for p in rec.paths]
+            and cat.frames_path(config.out, rec.id).exists())
+
+
+def estimate_frames(rec: Recording, config: IngestConfig) -> int:
+    try:
+        return int(probe(rec.paths).duration * config.fps) + 1
+    except Exception:  # noqa: BLE001 - a bad file gets its error row later; it estimates as 0
+        return 0
+
+
+def run_plan(plan: IngestPlan, on_frames: Callable[[int], None] | None = None,
+             on_recording: Callable[[dict], None] | None = None) -> IngestSummary:
+    start = time.perf_counter()
+    rows = []
+    for row in _rows(plan, on_frames):
+        rows.append(row)
+        if on_recording is not None:
+            on_recording(row)
+    cat.write_recordings(plan.config.out, cat.read_state_rows(plan.config.out))
+    return IngestSummary(plan.config.out, tuple(rows), len(plan.skipped), time.perf_counter() - start)
+
+
+def ingest(config: IngestConfig, on_frames: Callable[[int], None] | None = None,
+           on_recording: Callable[[dict], None] | None = None) -> IngestSummary:
+    """Plan and run; ``on_frames(n)`` is told of kept frames, ``on_recording(row)`` of each finished recording."""
+    return run_plan(plan_ingest(config), on_frames, on_recording)
+
+
+def worker_count(config: IngestConfig, jobs: int) -> int:
+    return max(1, min(config.workers or (os.cpu_count() or 1), jobs))
+
+
+def _rows(plan: IngestPlan, on_frames):
+    if not plan.todo:
+        return
+    if worker_count(plan.config, len(plan.todo)) == 1:
+        for rec in plan.todo:
+            yield ingest_recording(rec, plan.config, on_frames)
+        return
+    yield from _rows_parallel(plan, on_frames)
+
+
+_progress_queue = None  # set in each worker by _init_worker
+
+
+def _init_worker(progress_queue) -> None:
+    global _progress_queue
+    _progress_queue = progress_queue
+    import cv2
+
+    cv2.setNumThreads(1)  # parallelism comes from processes; decode threads stay with PyAV
+
+
+def _report(n: int) -> None:
+    _progress_queue.put(n)
+
+
+def _work(rec: Recording, config: IngestConfig) -> dict:
+    return ingest_recording(rec, config, _report)
+
+
+def _rows_parallel(plan: IngestPlan, on_frames):
+    ctx = multiprocessing.get_context("spawn")  # clean workers, no inherited threads or handles
+    progress = ctx.Queue()
+    pending = list(plan.todo)
+    while pending:
+        workers = worker_count(plan.config, len(pending))
+        with ProcessPoolExecutor(workers, mp_context=ctx, initializer=_init_worker, initargs=(progress,)) as pool:
+            futures = {pool.submit(_work, rec, plan.config): rec for rec in pending}
+            pending = []
+            while futures:
+                _drain(progress, on_frames)
+                for fut in [f for f in futures if f.done()]:
+                    rec = futures.pop(fut)
+                    try:
+                        yield fut.result()
+                    except BrokenProcessPool:
+                        pending.append(rec)
+                time.sleep(0.02)
+        _drain(progress, on_frames)
+        if pending:
+            yield from _after_crash(pending, plan.config)
+            pending = []
+
+
+def _after_crash(recs: list[Recording], config: IngestConfig):
+    """A worker died (a decoder crash): retry each survivor alone, so only the culprit fails."""
+    ctx = multiprocessing.get_context("spawn")
+    for rec in recs:
+        try:
+            with ProcessPoolExecutor(1, mp_context=ctx, initializer=_init_worker, initargs=(ctx.Queue(),)) as pool:
+                yield pool.submit(_work, rec, config).result()
+        except BrokenProcessPool:
+            row = base_row(rec, config) | {"error": f"{rec.paths[0]}: the decoder crashed on this file"}
+            cat.write_json_atomic(cat.state_path(config.out, rec.id), row)
+            yield row
+
+
+def _drain(progress, on_frames) -> None:
+    while True:
+        try:
+            n = progress.get_nowait()
+        except queue_module.Empty:
+            return
+        if on_frames is not None:
+            on_frames(n)

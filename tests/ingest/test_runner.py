@@ -1,0 +1,216 @@
+"""``play ingest`` end to end on synthetic and real GoPro recordings: values, bad input, resume, kills."""
+
+from __future__ import annotations
+
+import json
+import os
+import shutil
+import signal
+import subprocess
+import sys
+import time
+
+import numpy as np
+import pyarrow.parquet as pq
+import pytest
+
+from playful.geometry import pose_from_tq, relative_actions
+from playful.ingest import IngestConfig, ingest
+from playful.ingest import catalog as cat
+from playful.synth import SynthConfig, synth
+
+FPS = 10
+
+
+def read_tum(path) -> tuple[np.ndarray, np.ndarray]:
+    rows = np.loadtxt(path, comments="#")
+    return rows[:, 0], pose_from_tq(rows[:, 1:4], rows[:, 4:8])
+
+
+def frames_of(out, row) -> dict:
+    return pq.read_table(cat.frames_path(out, row["id"])).to_pydict()
+
+
+def rows_by_name(out) -> dict[str, dict]:
+    return {r["name"]: r for r in cat.read_recordings(out).to_pylist()}
+
+
+@pytest.fixture(scope="module")
+def videos(tmp_path_factory):
+    """Two play recordings (kitchen, office) and a chaptered one (lab: GX010003 + GX020003 + GX030003)."""
+    root = tmp_path_factory.mktemp("videos")
+    synth(SynthConfig(out=root, recordings=2, seconds=3.0, fps=FPS, env=("kitchen", "office"), seed=11))
+    synth(SynthConfig(out=root / "chaptered", recordings=1, seconds=2.5, fps=FPS, env=("lab",), seed=12,
+                      chapter_seconds=1.0, first_number=3))
+    (root / "chaptered" / "synth.json").unlink()
+    return root
+
+
+@pytest.fixture(scope="module")
+def catalog_full_rate(videos, tmp_path_factory):
+    out = tmp_path_factory.mktemp("catalog")
+    summary = ingest(IngestConfig(videos=videos, out=out, fps=FPS, size=128, action_norm="run-max", workers=1))
+    return out, summary
+
+
+def test_every_recording_is_ingested(catalog_full_rate):
+    out, summary = catalog_full_rate
+    assert summary.ok == 3 and not summary.failed and summary.frames == 30 + 30 + 25
+    rows = rows_by_name(out)
+    assert set(rows) == {"GX010001", "GX010002", "GX010003"}
+    assert [rows[n]["env"] for n in ("GX010001", "GX010002", "GX010003")] == ["kitchen", "office", "lab"]
+    lab = rows["GX010003"]
+    assert [os.path.basename(p) for p in lab["source_files"]] == ["GX010003.MP4", "GX020003.MP4", "GX030003.MP4"]
+    assert lab["frames_kept"] == 25 and lab["poses_valid"] == 25 and lab["telemetry"] and lab["pose_source"] == "sidecar:tum"
+    assert lab["codec"] == "h264" and (lab["width"], lab["height"]) == (320, 240) and lab["duration"] == pytest.approx(2.5)
+
+
+def test_actions_equal_the_ground_truth(catalog_full_rate, videos):
+    out, _ = catalog_full_rate
+    for name, folder in (("GX010001", "kitchen"), ("GX010003", "chaptered/lab")):
+        row = rows_by_name(out)[name]
+        frames = frames_of(out, row)
+        t, T = read_tum(videos / folder / f"{name}.tum")
+        assert np.allclose(frames["time"], t, atol=1e-9)
+        assert np.allclose(np.array(frames["pose"])[:, :3], T[:, :3, 3], atol=1e-9)
+        trans, rot = relative_actions(T)
+        raw = np.array(frames["raw_action"][:-1], dtype=float)
+        assert np.abs(raw - trans).max() < 1e-6 and np.abs(np.array(frames["rot_delta"][:-1]) - rot).max() < 1e-6
+        scale = np.linalg.norm(trans, axis=1).max()
+        assert row["action_scale"] == pytest.approx(scale)
+        assert np.abs(np.array(frames["action"][:-1]) - trans / scale).max() < 1e-6
+        assert frames["action_valid"] == [True] * (len(t) - 1) + [False] and frames["action"][-1] is None
+
+
+def test_frames_carry_jpeg_telemetry_and_gripper(catalog_full_rate):
+    import cv2
+
+    out, _ = catalog_full_rate
+    frames = frames_of(out, rows_by_name(out)["GX010002"])
+    img = cv2.imdecode(np.frombuffer(frames["jpeg"][0], np.uint8), cv2.IMREAD_COLOR)
+    assert img.shape == (128, 171, 3) and (frames["width"][0], frames["height"][0]) == (171, 128)  # 320x240 -> 170.7
+    assert frames["frame_index"] == list(range(30)) and frames["source_index"] == list(range(30))
+    assert np.allclose(frames["time"], np.arange(30) / FPS)
+    assert all(g is not None and 0 <= g <= 1 for g in frames["gripper"])
+    assert np.allclose(np.linalg.norm(np.array(frames["gravity"]), axis=1), 1, atol=1e-3)
+    assert frames["imu_samples"][:-1] == [20] * 29
+    q = np.array(frames["imu_orientation"])
+    assert np.allclose(q[0], [0, 0, 0, 1], atol=1e-4)  # CORI starts at the capture's first camera
+
+
+def test_lower_rate_keeps_every_other_frame_and_spans_two_steps(videos, tmp_path):
+    summary = ingest(IngestConfig(videos=videos / "kitchen", out=tmp_path, fps=5, size=64, action_norm="none",
+                                  workers=1))
+    (row,) = summary.rows
+    frames = frames_of(tmp_path, row)
+    assert frames["source_index"] == list(range(0, 30, 2)) and np.allclose(frames["time"], np.arange(15) / 5)
+    _, T = read_tum(videos / "kitchen" / "GX010001.tum")
+    trans, _ = relative_actions(T[::2])
+    assert np.abs(np.array(frames["action"][:-1]) - trans).max() < 1e-6  # norm none: action == raw
+
+
+def test_real_gopro_files_ingest_with_telemetry(gopro_dir, tmp_path):
+    videos = tmp_path / "gopro"
+    videos.mkdir()
+    for name in ("karma.mp4", "max-heromode.mp4"):
+        shutil.copy(gopro_dir / name, videos / name)
+    summary = ingest(IngestConfig(videos=videos, out=tmp_path / "cat", fps=5, workers=2))
+    assert summary.ok == 2, summary.failed
+    rows = rows_by_name(tmp_path / "cat")
+    heromode = rows["max-heromode"]
+    assert heromode["telemetry"] and heromode["pose_source"] == "none" and heromode["env"] == "gopro"
+    assert heromode["frames_kept"] == int(np.ceil(315 / 29.97 * 5))  # the first frame at or after each 0.2 s
+    frames = frames_of(tmp_path / "cat", heromode)
+    assert all(v is not None for v in frames["imu_orientation"]) and all(v is not None for v in frames["gyro_mean"])
+    assert frames["pose_valid"] == [False] * heromode["frames_kept"] and all(a is None for a in frames["action"])
+    karma = frames_of(tmp_path / "cat", rows["karma"])
+    assert all(v is not None for v in karma["accel_mean"])
+    assert min(karma["height"]) == 256 and karma["width"][0] == round(854 * 256 / 480)
+
+
+def make_bad_inputs(root, good_source, other_source) -> dict[str, str]:
+    """name -> the words its error message must contain."""
+    bad = root / "bad"
+    bad.mkdir(parents=True)
+    data = good_source.read_bytes()
+    (bad / "truncated.mp4").write_bytes(data[: len(data) // 2])
+    (bad / "garbage.mp4").write_bytes(np.random.default_rng(0).bytes(50_000))
+    (bad / "empty.MP4").write_bytes(b"")
+    shutil.copy(good_source, bad / "badpose.mp4")
+    (bad / "badpose.tum").write_text("0.0 1 2 3 0 0 0 1\nthis is not a number\n")
+    shutil.copy(other_source, bad / "nanpose.mp4")  # other bytes: identical videos are one recording
+    (bad / "nanpose.tum").write_text("".join(f"{i / 10} nan nan nan nan nan nan nan\n" for i in range(30)))
+    import av
+
+    with av.open(str(bad / "novideo.mp4"), "w") as c:  # audio only
+        s = c.add_stream("aac", rate=16000)
+        frame = av.AudioFrame.from_ndarray(np.zeros((1, 1024), np.float32), format="fltp", layout="mono")
+        frame.sample_rate = 16000
+        for p in s.encode(frame):
+            c.mux(p)
+        for p in s.encode(None):
+            c.mux(p)
+    return {"truncated": "truncated.mp4", "garbage": "garbage.mp4", "empty": "empty.MP4",
+            "badpose": "badpose.tum", "nanpose": "nanpose.tum", "novideo": "no video stream"}
+
+
+def test_bad_inputs_are_rows_not_crashes(videos, tmp_path):
+    root = tmp_path / "videos"
+    shutil.copytree(videos / "kitchen", root / "kitchen")
+    expected = make_bad_inputs(root, videos / "office" / "GX010002.MP4", videos / "chaptered" / "lab" / "GX010003.MP4")
+    summary = ingest(IngestConfig(videos=root, out=tmp_path / "cat", fps=FPS, workers=2))
+    assert summary.ok == 1 and len(summary.failed) == len(expected)
+    rows = rows_by_name(tmp_path / "cat")
+    for name, words in expected.items():
+        assert rows[name]["status"] == "error" and words in rows[name]["error"], rows[name]["error"]
+        assert not cat.frames_path(tmp_path / "cat", rows[name]["id"]).exists()
+    assert rows["GX010001"]["status"] == "ok"
+    assert not list((tmp_path / "cat").rglob("*.partial"))
+
+
+def test_rerun_skips_done_recordings_and_overwrite_redoes_them(videos, tmp_path):
+    config = IngestConfig(videos=videos / "office", out=tmp_path, fps=FPS, size=64, workers=1)
+    first = ingest(config)
+    again = ingest(config)
+    assert first.ok == 1 and again.skipped == 1 and again.rows == ()
+    redo = ingest(IngestConfig(videos=videos / "office", out=tmp_path, fps=FPS, size=64, workers=1, overwrite=True))
+    assert redo.ok == 1 and redo.skipped == 0
+    pushed = ingest(IngestConfig(videos=videos / "office", out=tmp_path, fps=FPS, size=64, workers=1, task="push"))
+    assert pushed.ok == 1, "a new task tag re-labels the recording"
+    assert cat.read_recordings(tmp_path).column("task").to_pylist() == ["push"]
+
+
+def test_other_catalog_settings_are_refused_without_overwrite(videos, tmp_path):
+    ingest(IngestConfig(videos=videos / "office", out=tmp_path, fps=FPS, size=64, workers=1))
+    with pytest.raises(ValueError, match="other settings"):
+        ingest(IngestConfig(videos=videos / "office", out=tmp_path, fps=5, size=64, workers=1))
+    summary = ingest(IngestConfig(videos=videos / "office", out=tmp_path, fps=5, size=64, workers=1, overwrite=True))
+    assert summary.ok == 1 and json.loads((tmp_path / "catalog.json").read_text())["fps"] == 5
+
+
+def catalog_content(out) -> tuple[list[dict], dict[str, dict]]:
+    rows = cat.read_recordings(out).to_pylist()
+    return rows, {r["id"]: pq.read_table(cat.frames_path(out, r["id"])).to_pydict() for r in rows if r["status"] == "ok"}
+
+
+@pytest.mark.slow
+def test_sigkill_at_any_moment_then_rerun_gives_the_uninterrupted_catalog(tmp_path):
+    videos = tmp_path / "videos"
+    synth(SynthConfig(out=videos, recordings=4, seconds=6.0, fps=FPS, env=("garage", "lounge"), seed=21))
+    command = [sys.executable, "-m", "playful.cli", "ingest", str(videos), "--fps", str(FPS), "--size", "96",
+               "--workers", "1", "--quiet"]
+    start = time.perf_counter()
+    subprocess.run(command + ["--out", str(tmp_path / "reference")], check=True)
+    full = time.perf_counter() - start
+    killed = tmp_path / "killed"
+    done_after_kill = []
+    for fraction in (0.3, 0.45, 0.6, 0.75, 0.9):
+        proc = subprocess.Popen(command + ["--out", str(killed)])
+        time.sleep(full * fraction)
+        proc.send_signal(signal.SIGKILL)
+        proc.wait()
+        done_after_kill.append(len(list((killed / cat.STATE_DIR).glob("*.json"))))
+    assert any(0 < n < 4 for n in done_after_kill), f"no kill landed mid-run: {done_after_kill}"
+    subprocess.run(command + ["--out", str(killed)], check=True)
+    assert catalog_content(killed) == catalog_content(tmp_path / "reference")
+    assert not list(killed.rglob("*.partial"))
