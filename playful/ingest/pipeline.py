@@ -92,6 +92,9 @@ def ingest_recording(rec: Recording, config: IngestConfig, progress: Progress | 
         times = np.asarray(spool.time)
         poses = poses_source.at(times=times, source_indices=np.asarray(spool.source_index)) \
             if poses_source is not None else no_poses(len(times))
+        if poses_source is not None and not poses.valid.any():
+            raise ValueError(f"{poses_source.source.path}: the pose file matches none of the {len(times)} kept "
+                             f"frames (video {times[0]:.2f}-{times[-1]:.2f} s); is it for another video?")
         actions = compute_actions(poses.T_wc, poses.valid, norm=config.action_norm)
         joined = recording_telemetry(rec.paths, info.chapter_offsets) if info.has_gpmd else None
         tele = frame_features(joined, times) if joined is not None else None

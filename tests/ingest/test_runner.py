@@ -128,18 +128,21 @@ def test_real_gopro_files_ingest_with_telemetry(gopro_dir, tmp_path):
     assert min(karma["height"]) == 256 and karma["width"][0] == round(854 * 256 / 480)
 
 
-def make_bad_inputs(root, good_source, other_source) -> dict[str, str]:
-    """name -> the words its error message must contain."""
+def make_bad_inputs(root, sources) -> dict[str, str]:
+    """name -> the words its error message must contain; ``sources`` are 3 distinct good videos."""
     bad = root / "bad"
     bad.mkdir(parents=True)
-    data = good_source.read_bytes()
+    data = sources[0].read_bytes()
     (bad / "truncated.mp4").write_bytes(data[: len(data) // 2])
     (bad / "garbage.mp4").write_bytes(np.random.default_rng(0).bytes(50_000))
     (bad / "empty.MP4").write_bytes(b"")
-    shutil.copy(good_source, bad / "badpose.mp4")
+    # Distinct bytes each: byte-identical videos would be one recording.
+    shutil.copy(sources[0], bad / "badpose.mp4")
     (bad / "badpose.tum").write_text("0.0 1 2 3 0 0 0 1\nthis is not a number\n")
-    shutil.copy(other_source, bad / "nanpose.mp4")  # other bytes: identical videos are one recording
+    shutil.copy(sources[1], bad / "nanpose.mp4")
     (bad / "nanpose.tum").write_text("".join(f"{i / 10} nan nan nan nan nan nan nan\n" for i in range(30)))
+    shutil.copy(sources[2], bad / "otherpose.mp4")  # a pose file for another time span
+    (bad / "otherpose.tum").write_text("".join(f"{100 + i / 10} {i} 0 0 0 0 0 1\n" for i in range(30)))
     import av
 
     with av.open(str(bad / "novideo.mp4"), "w") as c:  # audio only
@@ -151,21 +154,37 @@ def make_bad_inputs(root, good_source, other_source) -> dict[str, str]:
         for p in s.encode(None):
             c.mux(p)
     return {"truncated": "truncated.mp4", "garbage": "garbage.mp4", "empty": "empty.MP4",
-            "badpose": "badpose.tum", "nanpose": "nanpose.tum", "novideo": "no video stream"}
+            "badpose": "badpose.tum", "nanpose": "nanpose.tum", "otherpose": "matches none of the",
+            "novideo": "no video stream"}
 
 
 def test_bad_inputs_are_rows_not_crashes(videos, tmp_path):
     root = tmp_path / "videos"
     shutil.copytree(videos / "kitchen", root / "kitchen")
-    expected = make_bad_inputs(root, videos / "office" / "GX010002.MP4", videos / "chaptered" / "lab" / "GX010003.MP4")
+    shutil.copytree(videos / "office", root / "office")
+    synth(SynthConfig(out=tmp_path / "sources", recordings=3, seconds=1.0, fps=FPS, env=("src",), seed=99))
+    expected = make_bad_inputs(root, sorted((tmp_path / "sources" / "src").glob("*.MP4")))
     summary = ingest(IngestConfig(videos=root, out=tmp_path / "cat", fps=FPS, workers=2))
-    assert summary.ok == 1 and len(summary.failed) == len(expected)
+    assert summary.ok == 2 and len(summary.failed) == len(expected)
     rows = rows_by_name(tmp_path / "cat")
     for name, words in expected.items():
         assert rows[name]["status"] == "error" and words in rows[name]["error"], rows[name]["error"]
         assert not cat.frames_path(tmp_path / "cat", rows[name]["id"]).exists()
-    assert rows["GX010001"]["status"] == "ok"
+    assert rows["GX010001"]["status"] == rows["GX010002"]["status"] == "ok"
     assert not list((tmp_path / "cat").rglob("*.partial"))
+
+
+def test_damage_mid_stream_keeps_the_good_frames_and_counts_the_lost(videos, tmp_path):
+    data = bytearray((videos / "office" / "GX010002.MP4").read_bytes())
+    mid = len(data) // 2
+    data[mid: mid + 3000] = np.random.default_rng(2).integers(0, 256, 3000, dtype=np.uint8).tobytes()
+    (tmp_path / "v").mkdir()
+    (tmp_path / "v" / "damaged.mp4").write_bytes(bytes(data))
+    (row,) = ingest(IngestConfig(videos=tmp_path / "v", out=tmp_path / "cat", fps=FPS, workers=1)).rows
+    assert row["status"] == "ok" and row["frames_lost"] >= 1
+    assert 15 <= row["frames_kept"] <= 30 - row["frames_lost"]
+    frames = frames_of(tmp_path / "cat", row)
+    assert [round(t * FPS) for t in frames["time"]] == frames["source_index"]  # the survivors keep their place
 
 
 def test_rerun_skips_done_recordings_and_overwrite_redoes_them(videos, tmp_path):
