@@ -15,15 +15,19 @@ and their ratios to decode-only; then the conversion of one frame (swscale area
 in one pass vs full-size BGR + cv2.INTER_AREA) and the peak RSS of a subprocess
 running ``kept_frames`` on a short and a 2x longer file. Targets: >= 0.9x
 decode-only, >= 1.2x with skipping on B-frame video; memory flat in length, < 1.5 GB.
-``time_file`` times one file and can be reused (workers, Parquet writing).
+Then the whole ``play ingest`` of each file (Parquet included) against decode-only,
+its peak memory for the short and the long file, and two recordings with one
+worker against two.
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import os
 import subprocess
 import sys
+import tempfile
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -163,6 +167,51 @@ def peak_rss_mb(path: Path, skip_nonref: bool = True) -> float:
     return int(out.stdout.split()[-1]) / 1024  # KiB
 
 
+def ingest_run(files: list[Path], *, workers: int, fps: float = 5, size: int = 256) -> tuple[float, int]:
+    """(seconds, kept frames) of a whole ``play ingest`` (decode, select, resize, JPEG, Parquet)."""
+    from playful.ingest import IngestConfig, ingest
+
+    with tempfile.TemporaryDirectory() as tmp:
+        videos = Path(tmp) / "videos"
+        videos.mkdir()
+        for f in files:
+            os.link(f, videos / f.name)  # same bytes, no copy
+        start = time.perf_counter()
+        summary = ingest(IngestConfig(videos=videos, out=Path(tmp) / "catalog", fps=fps, size=size, workers=workers))
+        seconds = time.perf_counter() - start
+    assert not summary.failed, summary.failed
+    return seconds, summary.frames
+
+
+def ingest_peak_rss_mb(path: Path) -> float:
+    """Peak resident memory (MB) of a fresh process running a whole ingest of one file."""
+    code = ("import sys, tempfile, pathlib, os\n"
+            "from playful.ingest import IngestConfig, ingest\n"
+            "d = pathlib.Path(tempfile.mkdtemp()); (d / 'v').mkdir()\n"
+            f"os.link({str(path)!r}, d / 'v' / {path.name!r})\n"
+            "ingest(IngestConfig(videos=d / 'v', out=d / 'c', workers=1))\n"
+            "print(next(l.split()[1] for l in open('/proc/self/status') if l.startswith('VmHWM')))")
+    out = subprocess.run([sys.executable, "-c", code], check=True, capture_output=True, text=True)
+    return int(out.stdout.split()[-1]) / 1024
+
+
+def report_ingest(path: Path, base: FileTiming) -> float:
+    seconds, kept = ingest_run([path], workers=1)
+    ratio = (base.frames / seconds) / base.fps
+    print(f"  whole ingest {base.frames / seconds:7.1f} frames/s  ({kept} kept, Parquet written, {seconds:.2f} s)"
+          f"  ratio {ratio:.2f}x")
+    return ratio
+
+
+def report_workers(seconds_long: float) -> None:
+    """Two recordings of (almost) equal length: one worker vs two."""
+    a, b = make_video("h264", seconds_long), make_video("h264", seconds_long + 1 / 30)
+    one, _ = ingest_run([a, b], workers=1)
+    two, _ = ingest_run([a, b], workers=2)
+    print(f"two recordings: 1 worker {one:.2f} s, 2 workers {two:.2f} s  ratio {one / two:.2f}x "
+          "(decoding is already threaded within one worker)")
+
+
 # ---- report --------------------------------------------------------------------------
 
 
@@ -176,7 +225,9 @@ def report_file(path: Path, repeats: int) -> dict:
     for mode, t in rows.items():
         print(f"  {mode:12s} {t.fps:7.1f} frames/s  ({t.frames} frames, {t.kept} kept, {t.seconds:.2f} s)"
               f"  ratio {t.fps / base.fps:.2f}x")
-    return {mode: round(t.fps / base.fps, 3) for mode, t in rows.items()}
+    ratios = {mode: round(t.fps / base.fps, 3) for mode, t in rows.items()}
+    ratios["whole ingest"] = round(report_ingest(path, base), 3)
+    return ratios
 
 
 def main() -> None:
@@ -195,6 +246,10 @@ def main() -> None:
         a, b = peak_rss_mb(short), peak_rss_mb(long)
         print(f"peak RSS, kept_frames: {args.seconds / 2:.0f} s file {a:.0f} MB, {args.seconds:.0f} s file {b:.0f} MB"
               f" (ratio {b / a:.2f}x)")
+        a, b = ingest_peak_rss_mb(short), ingest_peak_rss_mb(long)
+        print(f"peak RSS, whole ingest: {args.seconds / 2:.0f} s file {a:.0f} MB, {args.seconds:.0f} s file {b:.0f} MB"
+              f" (ratio {b / a:.2f}x)")
+        report_workers(args.seconds)
     print(json.dumps(ratios))
 
 
