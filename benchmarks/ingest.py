@@ -167,7 +167,8 @@ def peak_rss_mb(path: Path, skip_nonref: bool = True) -> float:
     return int(out.stdout.split()[-1]) / 1024  # KiB
 
 
-def ingest_run(files: list[Path], *, workers: int, fps: float = 5, size: int = 256) -> tuple[float, int]:
+def ingest_run(files: list[Path], *, workers: int, fps: float = 5, size: int = 256,
+               decode_threads: int = 0) -> tuple[float, int]:
     """(seconds, kept frames) of a whole ``play ingest`` (decode, select, resize, JPEG, Parquet)."""
     from playful.ingest import IngestConfig, ingest
 
@@ -177,7 +178,8 @@ def ingest_run(files: list[Path], *, workers: int, fps: float = 5, size: int = 2
         for f in files:
             os.link(f, videos / f.name)  # same bytes, no copy
         start = time.perf_counter()
-        summary = ingest(IngestConfig(videos=videos, out=Path(tmp) / "catalog", fps=fps, size=size, workers=workers))
+        summary = ingest(IngestConfig(videos=videos, out=Path(tmp) / "catalog", fps=fps, size=size, workers=workers,
+                                      decode_threads=decode_threads))
         seconds = time.perf_counter() - start
     assert not summary.failed, summary.failed
     return seconds, summary.frames
@@ -207,9 +209,12 @@ def report_workers(seconds_long: float) -> None:
     """Two recordings of (almost) equal length: one worker vs two."""
     a, b = make_video("h264", seconds_long), make_video("h264", seconds_long + 1 / 30)
     one, _ = ingest_run([a, b], workers=1)
-    two, _ = ingest_run([a, b], workers=2)
-    print(f"two recordings: 1 worker {one:.2f} s, 2 workers {two:.2f} s  ratio {one / two:.2f}x "
-          "(decoding is already threaded within one worker)")
+    one_thread, _ = ingest_run([a, b], workers=1, decode_threads=1)
+    two, _ = ingest_run([a, b], workers=2)  # each worker decodes with cores / 2 threads
+    print(f"two recordings: 1 worker {one:.2f} s, 1 worker with 1 decoder thread {one_thread:.2f} s, "
+          f"2 workers {two:.2f} s")
+    print(f"  2 workers vs 1 worker: {one / two:.2f}x (decoding is already threaded within one worker); "
+          f"vs 1 single-threaded worker: {one_thread / two:.2f}x")
 
 
 # ---- report --------------------------------------------------------------------------
@@ -235,7 +240,11 @@ def main() -> None:
     ap.add_argument("--seconds", type=float, default=12.0, help="length of each test video")
     ap.add_argument("--repeats", type=int, default=2, help="best of this many runs per case")
     ap.add_argument("--files", nargs="*", type=Path, help="time these files instead of making test videos")
+    ap.add_argument("--workers-only", action="store_true", help="only the one-vs-two-workers figure")
     args = ap.parse_args()
+    if args.workers_only:
+        report_workers(args.seconds)
+        return
     files = args.files or [make_video(codec, args.seconds) for codec in ENCODERS]
     ratios = {Path(f).name: report_file(Path(f), args.repeats) for f in files}
     swscale, opencv = conversion_ms(Path(files[0]))

@@ -97,6 +97,7 @@ def ingest(
     task: str = typer.Option("play", help="Task tag of these recordings, e.g. play, push, stack."),
     env: str = typer.Option(None, help="Environment tag. Default: each recording's parent folder name."),
     workers: int = typer.Option(0, help="Worker processes; 0 means one per CPU core."),
+    decode_threads: int = typer.Option(0, help="Decoder threads per worker; 0 shares the cores among the workers."),
     overwrite: bool = typer.Option(False, help="Re-ingest recordings already in the catalog, or rebuild a catalog made with other settings."),
     quiet: bool = typer.Option(False, "--quiet", "-q", help="No progress bar or summary."),
 ) -> None:
@@ -106,7 +107,8 @@ def ingest(
 
     try:
         config = IngestConfig(videos=videos, out=out, fps=fps, size=size, poses=poses, action_norm=action_norm,
-                              task=task, env=env, workers=workers, overwrite=overwrite)
+                              task=task, env=env, workers=workers, decode_threads=decode_threads,
+                              overwrite=overwrite)
         plan = plan_ingest(config)
     except ValueError as err:
         fail(str(err))

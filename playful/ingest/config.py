@@ -36,6 +36,7 @@ class IngestConfig:
     overwrite: bool = False
     jpeg_quality: int = 90
     skip_nonref: bool = True  # skip decoding B-frames that are never kept (same output)
+    decode_threads: int = 0  # per worker; 0: cores / workers
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "videos", Path(self.videos))
@@ -54,6 +55,8 @@ class IngestConfig:
             raise ValueError(f"--env needs a plain name, got {self.env!r}")
         if not (1 <= self.jpeg_quality <= 100):
             raise ValueError(f"--jpeg-quality must be 1..100, got {self.jpeg_quality}")
+        if self.decode_threads < 0:
+            raise ValueError(f"--decode-threads must be 0 (auto) or positive, got {self.decode_threads}")
         if self.workers < 0:
             raise ValueError(f"--workers must be 0 (auto) or positive, got {self.workers}")
 

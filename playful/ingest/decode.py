@@ -219,8 +219,11 @@ def frame_jpeg(frame, size: int, quality: int = 90) -> tuple[bytes, int, int]:
 
 def kept_frames(paths: Sequence[Path], *, fps: float, size: int, jpeg_quality: int = 90,
                 stats: DecodeStats | None = None, skip_nonref: bool = True,
-                info: VideoInfo | None = None) -> Iterator[KeptFrame]:
+                info: VideoInfo | None = None, threads: int = 0) -> Iterator[KeptFrame]:
     """The kept frames of a recording (its chapters in order), streamed.
+
+    ``threads`` caps the decoder's threads (0: FFmpeg picks, one per core); with
+    several worker processes, cores / workers each avoids oversubscription.
 
     Probes first (unless given ``info = probe(paths)``), so a DecodeError for an
     unreadable file comes from this call; errors inside a stream are counted in
@@ -234,16 +237,18 @@ def kept_frames(paths: Sequence[Path], *, fps: float, size: int, jpeg_quality: i
         raise ValueError(f"jpeg_quality must be in 1..100, got {jpeg_quality}")
     if info is None or list(info.paths) != [str(p) for p in paths]:
         info = probe(paths)
-    return _kept(info, fps, size, jpeg_quality, stats if stats is not None else DecodeStats(), skip_nonref)
+    if threads < 0:
+        raise ValueError(f"threads must be 0 (automatic) or positive, got {threads}")
+    return _kept(info, fps, size, jpeg_quality, stats if stats is not None else DecodeStats(), skip_nonref, threads)
 
 
 def _kept(info: VideoInfo, fps: float, size: int, quality: int, stats: DecodeStats,
-          skip_nonref: bool) -> Iterator[KeptFrame]:
+          skip_nonref: bool, threads: int) -> Iterator[KeptFrame]:
     selector = FrameSelector(fps, info.duration)
     planner = SkipPlanner(fps, info.duration) if skip_nonref else None
     base = kept = 0  # base: frames of the chapters before, in presentation order
     for chapter, (path, offset) in enumerate(zip(info.paths, info.chapter_offsets)):
-        reader = _ChapterReader(Path(path), offset, planner, stats)
+        reader = _ChapterReader(Path(path), offset, planner, stats, threads)
         for frame, time, slot in reader.frames():
             if not selector.offer(time):
                 continue
@@ -302,8 +307,10 @@ class _ChapterReader:
     in presentation order (see _Slots); afterwards ``slots`` is their count.
     """
 
-    def __init__(self, path: Path, offset: float, planner: SkipPlanner | None, stats: DecodeStats):
+    def __init__(self, path: Path, offset: float, planner: SkipPlanner | None, stats: DecodeStats,
+                 threads: int = 0):
         self.path, self.offset, self.planner, self.stats = path, offset, planner, stats
+        self.threads = threads
         self.slots = self.sent = self.failed = 0
         self._numbers = _Slots()
         self._start, self._tb = 0, (0, 1)
@@ -315,6 +322,8 @@ class _ChapterReader:
         with _open(self.path) as container:
             stream = container.streams.video[0]
             stream.thread_type = "AUTO"  # frame + slice threads
+            if self.threads:
+                stream.codec_context.thread_count = self.threads
             # time = chapter offset + (pts - the chapter's first pts) * time base
             self._start = stream.start_time or 0
             self._tb = (stream.time_base.numerator, stream.time_base.denominator)

@@ -10,8 +10,8 @@ the whole recording's motion before the first row can be written).
 
 from __future__ import annotations
 
+import json
 import logging
-import os
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -72,8 +72,6 @@ def base_row(rec: Recording, config: IngestConfig) -> dict:
 
 
 def json_settings(settings: dict) -> str:
-    import json
-
     return json.dumps(settings | {"fingerprint": settings_fingerprint(settings)}, sort_keys=True)
 
 
@@ -126,7 +124,8 @@ def decode_to_spool(rec: Recording, info: VideoInfo, config: IngestConfig, spool
     with open(spool.path, "wb") as out:
         pending = 0
         for frame in kept_frames(rec.paths, fps=config.fps, size=config.size, jpeg_quality=config.jpeg_quality,
-                                 stats=stats, skip_nonref=config.skip_nonref, info=info):
+                                 stats=stats, skip_nonref=config.skip_nonref, info=info,
+                                 threads=config.decode_threads):
             spool.add(frame, out)
             pending += 1
             if progress is not None and pending >= 16:
@@ -182,9 +181,3 @@ def table_batches(recording_id: str, spool: Spool, cols: dict, src) -> Iterator[
             data[name] = [None] * (stop - start) if values is None else values[start:stop]
         arrays = [pa.array(data[f.name], type=f.type) for f in cat.FRAME_SCHEMA]
         yield pa.RecordBatch.from_arrays(arrays, schema=cat.FRAME_SCHEMA)
-
-
-def remove_recording(catalog: Path, recording_id: str) -> None:
-    for path in (cat.state_path(catalog, recording_id), cat.frames_path(catalog, recording_id)):
-        if path.exists():
-            os.remove(path)

@@ -23,7 +23,7 @@ import time
 from collections.abc import Callable
 from concurrent.futures import ProcessPoolExecutor
 from concurrent.futures.process import BrokenProcessPool
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 from playful.ingest import catalog as cat
 from playful.ingest.config import IngestConfig, settings_fingerprint
@@ -108,17 +108,23 @@ def prepare_catalog(config: IngestConfig) -> None:
 
 
 def is_done(config: IngestConfig, rec: Recording) -> bool:
+    """Already in the catalog with the same settings. The id is content-derived, so a
+    moved or renamed file still counts as done: its row then learns the new paths."""
     if config.overwrite:
         return False
+    path = cat.state_path(config.out, rec.id)
     try:
-        row = json.loads(cat.state_path(config.out, rec.id).read_text())
+        row = json.loads(path.read_text())
         settings = json.loads(row["settings"])
     except (OSError, ValueError, KeyError):
         return False
     wanted = settings_fingerprint(config.recording_settings(rec.env, rec.task))
-    return (row.get("status") == "ok" and settings.get("fingerprint") == wanted
-            and row.get("source_files") == [str(p) for p in rec.paths]
+    done = (row.get("status") == "ok" and settings.get("fingerprint") == wanted
             and cat.frames_path(config.out, rec.id).exists())
+    paths = [str(p) for p in rec.paths]
+    if done and row.get("source_files") != paths:
+        cat.write_json_atomic(path, row | {"source_files": paths, "name": rec.name})
+    return done
 
 
 def estimate_frames(rec: Recording, config: IngestConfig) -> int:
@@ -150,10 +156,19 @@ def worker_count(config: IngestConfig, jobs: int) -> int:
     return max(1, min(config.workers or (os.cpu_count() or 1), jobs))
 
 
+def with_decode_threads(config: IngestConfig, workers: int) -> IngestConfig:
+    """Share the cores among workers (FFmpeg would give each worker all of them)."""
+    if config.decode_threads or workers == 1:
+        return config
+    return replace(config, decode_threads=max(1, (os.cpu_count() or 1) // workers))
+
+
 def _rows(plan: IngestPlan, on_frames):
     if not plan.todo:
         return
-    if worker_count(plan.config, len(plan.todo)) == 1:
+    workers = worker_count(plan.config, len(plan.todo))
+    plan = replace(plan, config=with_decode_threads(plan.config, workers))
+    if workers == 1:
         for rec in plan.todo:
             yield ingest_recording(rec, plan.config, on_frames)
         return

@@ -192,6 +192,11 @@ def test_rerun_skips_done_recordings_and_overwrite_redoes_them(videos, tmp_path)
     first = ingest(config)
     again = ingest(config)
     assert first.ok == 1 and again.skipped == 1 and again.rows == ()
+    moved = tmp_path / "moved" / "office"
+    shutil.copytree(videos / "office", moved)
+    after_move = ingest(IngestConfig(videos=moved, out=tmp_path, fps=FPS, size=64, workers=1))
+    assert after_move.skipped == 1 and after_move.rows == (), "the id is content-derived: a move is not new work"
+    assert cat.read_recordings(tmp_path).column("source_files").to_pylist() == [[str(moved / "GX010002.MP4")]]
     redo = ingest(IngestConfig(videos=videos / "office", out=tmp_path, fps=FPS, size=64, workers=1, overwrite=True))
     assert redo.ok == 1 and redo.skipped == 0
     pushed = ingest(IngestConfig(videos=videos / "office", out=tmp_path, fps=FPS, size=64, workers=1, task="push"))
