@@ -238,3 +238,18 @@ def test_sigkill_at_any_moment_then_rerun_gives_the_uninterrupted_catalog(tmp_pa
     subprocess.run(command + ["--out", str(killed)], check=True)
     assert catalog_content(killed) == catalog_content(tmp_path / "reference")
     assert not list(killed.rglob("*.partial"))
+
+
+def test_task_demonstrations_ingest_with_their_task_tag_and_gripper(tmp_path):
+    synth(SynthConfig(out=tmp_path / "push", kind="push", recordings=2, seconds=8, fps=FPS, env=("kitchen", "lab")))
+    summary = ingest(IngestConfig(videos=tmp_path / "push", out=tmp_path / "cat", fps=FPS, task="push", workers=2))
+    assert summary.ok == 2 and not summary.failed
+    for row in summary.rows:
+        assert row["task"] == "push" and row["env"] in ("kitchen", "lab") and row["poses_valid"] == row["frames_kept"]
+        frames = frames_of(tmp_path / "cat", row)
+        folder = tmp_path / "push" / row["env"]
+        truth = np.loadtxt(folder / f"{row['name']}.gripper.csv", delimiter=",", skiprows=1)
+        assert np.allclose(frames["gripper"], truth[:, 1], atol=1e-6)
+        _, T = read_tum(folder / f"{row['name']}.tum")
+        trans, _ = relative_actions(T)
+        assert np.abs(np.array(frames["raw_action"][:-1]) - trans).max() < 1e-6
