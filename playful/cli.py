@@ -133,6 +133,85 @@ def _ingest_summary(summary) -> None:
         console.print(f"[red]failed[/] {escape(row['name'])}: {escape(str(row['error']))}", soft_wrap=True)
 
 
+@app.command()
+def shard(
+    catalog: Path = typer.Argument(Path("catalog"), help="Catalog folder written by play ingest."),
+    out: Path = typer.Option(Path("shards"), help="Shard folder to write: tars, index.parquet, manifest.json, README.md."),
+    fraction: float = typer.Option(1.0, help="Share of the train split's frames to pack, 0 < f <= 1, by segments; nested across fractions."),
+    offset: int = typer.Option(3, help="Pair offset in kept frames: frame t is paired with t + offset."),
+    val: float = typer.Option(0.1, help="Share of recordings held out for validation."),
+    test: float = typer.Option(0.0, help="Share of recordings held out for test (or use --test-envs)."),
+    test_envs: str = typer.Option("", help="Comma-separated environments that form the test split (unseen environments)."),
+    task: str = typer.Option("play", help="Which task's recordings to pack, e.g. play or push."),
+    seed: int = typer.Option(0, help="Seed of the split and fraction choice."),
+    segment_frames: int = typer.Option(64, help="Frames per contiguous segment that --fraction picks."),
+    shard_size: str = typer.Option("256MB", help="Largest tar size, e.g. 256MB or 1GB."),
+    license: str = typer.Option("unspecified", help="License written into the dataset card."),
+    overwrite: bool = typer.Option(False, help="Replace a shard set made with other options."),
+    quiet: bool = typer.Option(False, "--quiet", "-q", help="No progress or summary."),
+) -> None:
+    """Pack a catalog into WebDataset shards with (t, t+offset) pairs, splits, an index, a manifest and a card."""
+    from playful.shards.build import shard as run_shard
+    from playful.shards.config import ShardConfig
+
+    try:
+        config = ShardConfig(catalog=catalog, out=out, fraction=fraction, offset=offset, val=val, test=test,
+                             test_envs=tuple(e.strip() for e in test_envs.split(",") if e.strip()), task=task,
+                             seed=seed, segment_frames=segment_frames, shard_size=shard_size, license=license,
+                             overwrite=overwrite)
+        with _progress(quiet) as progress:
+            bar = progress.add_task("shards written", total=None)
+            summary = run_shard(config, on_shard=lambda info: progress.advance(bar))
+    except (ValueError, OSError) as err:
+        fail(str(err))
+    if quiet:
+        return
+    table = Table(title=f"play shard -> {summary.out}" + (" (up to date)" if summary.up_to_date else ""))
+    for col in ("split", "shards", "samples", "context", "pairs", "recordings", "MB"):
+        table.add_column(col, justify="right")
+    for split, s in summary.splits.items():
+        table.add_row(split, str(s["shards"]), str(s["samples"]), str(s["context_samples"]), str(s["pairs"]),
+                      str(s["recordings"]), f"{s['bytes'] / 1e6:.1f}")
+    console.print(table)
+
+
+@app.command()
+def verify(
+    shards: Path = typer.Argument(Path("shards"), help="Shard folder written by play shard."),
+) -> None:
+    """Re-read every shard: checksums, tar structure, keys, JPEGs, JSON schema, counts, pairs. Exit 1 on any problem."""
+    from playful.shards.verify import verify as run_verify
+
+    report = run_verify(shards)
+    for problem in report.problems:
+        console.print(f"[red]problem[/] {escape(str(problem))}", soft_wrap=True)
+    console.print(f"{report.shards} shards, {report.samples} samples, {report.pairs} pairs: "
+                  + ("[green]ok[/]" if report.ok else f"[red]{len(report.problems)} problems[/]"))
+    if not report.ok:
+        raise typer.Exit(1)
+
+
+@app.command()
+def inspect(
+    path: Path = typer.Argument(..., help="A catalog folder (play ingest) or a shard folder (play shard)."),
+    as_json: bool = typer.Option(False, "--json", help="Print the summary as JSON."),
+) -> None:
+    """Summarise a catalog or a shard set: recordings, envs, frames, splits, sizes, action statistics."""
+    import json
+
+    from playful.shards.inspect import inspect_path, summary_lines
+
+    try:
+        summary = inspect_path(path)
+    except (ValueError, OSError) as err:
+        fail(str(err))
+    if as_json:
+        typer.echo(json.dumps(summary, indent=2))
+    else:
+        for line in summary_lines(summary):
+            typer.echo(line)
+
+
 class RateColumn(ProgressColumn):
     """Items per second of a task, e.g. '412 frames/s'."""
 

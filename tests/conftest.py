@@ -42,3 +42,15 @@ def ref_extract(reference):
         return cache[key]
 
     return extract
+
+
+@pytest.fixture(scope="session")
+def synth_catalog(tmp_path_factory) -> Path:
+    """A small real catalog: 4 synthetic play recordings (4 s at 10 fps, 4 envs), ingested at 96 px."""
+    from playful.ingest import IngestConfig, ingest
+    from playful.synth import SynthConfig, synth
+
+    tmp = tmp_path_factory.mktemp("synth_catalog")
+    synth(SynthConfig(out=tmp / "videos", recordings=4, seconds=4, fps=10, env=("kitchen", "office", "lab", "garage")))
+    ingest(IngestConfig(videos=tmp / "videos", out=tmp / "catalog", fps=10, size=96, workers=1))
+    return tmp / "catalog"

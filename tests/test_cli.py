@@ -15,9 +15,9 @@ def test_help_lists_only_working_commands():
     result = runner.invoke(app, ["--help"])
     assert result.exit_code == 0
     commands = result.output.split("Commands")[1]
-    for working in ("synth", "ingest"):
+    for working in ("synth", "ingest", "shard", "verify", "inspect"):
         assert working in commands
-    for later in ("shard", "train", "eval", "demo", "verify", "inspect"):
+    for later in ("train", "eval", "demo"):
         assert later not in commands
 
 
@@ -84,3 +84,28 @@ def test_ingest_bad_options_name_the_flag(tmp_path):
         assert result.exit_code == 2 and message in " ".join(result.output.split()), result.output
     result = runner.invoke(app, ["ingest", str(tmp_path / "missing")])
     assert result.exit_code == 2 and "does not exist" in result.output
+
+
+def test_shard_verify_inspect_from_the_command_line(synth_catalog, tmp_path):
+    shards = tmp_path / "shards"
+    result = runner.invoke(app, ["shard", str(synth_catalog), "--out", str(shards), "--val", "0.25",
+                                 "--shard-size", "1MB", "--license", "CC-BY-4.0"], env={"COLUMNS": "200"})
+    assert result.exit_code == 0, result.output
+    assert "train" in result.output and "pairs" in result.output
+    result = runner.invoke(app, ["verify", str(shards)])
+    assert result.exit_code == 0 and "ok" in result.output, result.output
+    summary = json.loads(runner.invoke(app, ["inspect", str(shards), "--json"]).stdout)
+    assert summary["kind"] == "shards" and summary["splits"]["train"]["samples"] + summary["splits"]["val"]["samples"] == 160
+    catalog = json.loads(runner.invoke(app, ["inspect", str(synth_catalog), "--json"]).stdout)
+    assert catalog["kind"] == "catalog" and catalog["frames"] == 160 and catalog["ok"] == 4
+    assert catalog["action"]["max_norm"] == 1.0  # run-max normalisation
+    again = runner.invoke(app, ["shard", str(synth_catalog), "--out", str(shards), "--fraction", "0.5"])
+    assert again.exit_code == 2 and "overwrite" in again.output
+    (shards / "train-000000.tar").write_bytes(b"garbage")
+    broken = runner.invoke(app, ["verify", str(shards)])
+    assert broken.exit_code == 1 and "train-000000.tar" in broken.output
+
+
+def test_inspect_refuses_other_folders(tmp_path):
+    result = runner.invoke(app, ["inspect", str(tmp_path)])
+    assert result.exit_code == 2 and "neither a catalog" in " ".join(result.output.split())
