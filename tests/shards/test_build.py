@@ -1,0 +1,176 @@
+"""``shard()``: deterministic bytes, atomic replacement, option checks, catalog errors, manifest and card."""
+
+from __future__ import annotations
+
+import json
+import os
+import shutil
+from pathlib import Path
+
+import numpy as np
+import pyarrow.parquet as pq
+import pytest
+
+from playful.ingest import IngestConfig, ingest
+from playful.ingest import catalog as cat
+from playful.shards import format as fmt
+from playful.shards.build import shard
+from playful.shards.card import FIELD_DOCS, recipe_code
+from playful.shards.config import ShardConfig
+from playful.synth import SynthConfig, synth
+
+
+@pytest.fixture(scope="module")
+def catalog(tmp_path_factory) -> Path:
+    tmp = tmp_path_factory.mktemp("build")
+    synth(SynthConfig(out=tmp / "videos", recordings=4, seconds=4, fps=10, env=("kitchen", "office", "lab", "garage")))
+    ingest(IngestConfig(videos=tmp / "videos", out=tmp / "catalog", fps=10, size=96, workers=1))
+    return tmp / "catalog"
+
+
+@pytest.fixture(scope="module")
+def built(catalog, tmp_path_factory) -> tuple[ShardConfig, dict]:
+    config = ShardConfig(catalog=catalog, out=tmp_path_factory.mktemp("built") / "shards", val=0.25, license="CC-BY-4.0")
+    shard(config)
+    return config, json.loads((config.out / fmt.MANIFEST_FILE).read_text())
+
+
+def contents(folder: Path) -> dict[str, bytes]:
+    return {p.name: p.read_bytes() for p in sorted(folder.iterdir())}
+
+
+def test_same_catalog_and_options_give_byte_identical_sets(catalog, tmp_path):
+    config = ShardConfig(catalog=catalog, out=tmp_path / "shards")
+    shard(config)
+    first = contents(config.out)
+    config.out.rename(tmp_path / "first")
+    summary = shard(config)
+    assert not summary.up_to_date and contents(config.out) == first
+    assert {"train-000000.tar", "val-000000.tar", fmt.INDEX_FILE, fmt.MANIFEST_FILE, fmt.CARD_FILE,
+            "train.wids.json", "val.wids.json"} <= set(first)
+
+
+def test_rerun_is_up_to_date_other_options_refused_overwrite_replaces(catalog, tmp_path):
+    config = ShardConfig(catalog=catalog, out=tmp_path / "shards")
+    shard(config)
+    assert shard(config).up_to_date
+    with pytest.raises(ValueError, match=r"offset \(there 3, now 2\)"):
+        shard(ShardConfig(catalog=catalog, out=config.out, offset=2))
+    summary = shard(ShardConfig(catalog=catalog, out=config.out, offset=2, overwrite=True))
+    assert not summary.up_to_date
+    assert json.loads((config.out / fmt.MANIFEST_FILE).read_text())["options"]["offset"] == 2
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["shards"]
+
+
+def test_refuses_a_folder_that_is_not_a_shard_set(catalog, tmp_path):
+    (tmp_path / "shards").mkdir()
+    (tmp_path / "shards" / "notes.txt").write_text("mine")
+    with pytest.raises(ValueError, match="no readable manifest.json"):
+        shard(ShardConfig(catalog=catalog, out=tmp_path / "shards"))
+    assert (tmp_path / "shards" / "notes.txt").exists()
+
+
+def test_a_failure_midway_leaves_the_previous_set_and_no_temporary_folder(catalog, tmp_path):
+    config = ShardConfig(catalog=catalog, out=tmp_path / "shards")
+    shard(config)
+    before = contents(config.out)
+
+    def boom(info):
+        raise RuntimeError("disk full")
+
+    with pytest.raises(RuntimeError, match="disk full"):
+        shard(ShardConfig(catalog=catalog, out=config.out, seed=1, overwrite=True), on_shard=boom)
+    assert contents(config.out) == before
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["shards"]
+
+
+def broken_copy(catalog: Path, tmp_path: Path) -> tuple[Path, str]:
+    copy = tmp_path / "catalog"
+    shutil.copytree(catalog, copy)
+    return copy, cat.read_recordings(copy).to_pylist()[0]["id"]
+
+
+@pytest.mark.parametrize("damage", ["no recordings", "no frames file", "garbage frames file", "rows mismatch"])
+def test_catalog_problems_name_the_file(catalog, tmp_path, damage):
+    copy, rec_id = broken_copy(catalog, tmp_path)
+    frames = cat.frames_path(copy, rec_id)
+    if damage == "no recordings":
+        (copy / cat.RECORDINGS_FILE).unlink()
+        bad = copy / cat.RECORDINGS_FILE
+    elif damage == "no frames file":
+        frames.unlink()
+        bad = frames
+    elif damage == "garbage frames file":
+        frames.write_bytes(b"not parquet at all")
+        bad = frames
+    else:
+        table = pq.read_table(frames)
+        pq.write_table(table.slice(0, table.num_rows - 1), frames)
+        bad = frames
+    out = tmp_path / "shards"
+    with pytest.raises(ValueError, match=str(bad)):
+        shard(ShardConfig(catalog=copy, out=out, val=0.0))
+    assert not out.exists() and sorted(p.name for p in tmp_path.iterdir()) == ["catalog"]
+
+
+def test_manifest_counts_stats_and_fingerprint(built):
+    config, manifest = built
+    assert (manifest["format"], manifest["format_version"]) == (fmt.FORMAT, fmt.FORMAT_VERSION)
+    assert manifest["options"] == {k: v for k, v in config.to_json_dict().items() if k != "overwrite"}
+    assert len(manifest["catalog"]["fingerprint"]) == 64
+    index = pq.read_table(config.out / fmt.INDEX_FILE)
+    # Parquet names a list's child "element" where Arrow says "item": compare all else
+    assert [(f.name, f.nullable) for f in index.schema] == [(f.name, f.nullable) for f in fmt.INDEX_SCHEMA]
+    assert index.schema.metadata == fmt.INDEX_SCHEMA.metadata and index.cast(fmt.INDEX_SCHEMA)
+    rows = index.to_pylist()
+    train = np.array([r["action"] for r in rows if r["split"] == "train" and r["action_valid"]
+                      and not r["is_context"]])
+    np.testing.assert_allclose(manifest["action_mean"], train.mean(0), rtol=1e-12)
+    np.testing.assert_allclose(manifest["action_std"], train.std(0), rtol=1e-9)
+    assert manifest["action_count"] == len(train)
+    for split, totals in manifest["splits"].items():
+        shards = [s for s in manifest["shards"] if s["split"] == split]
+        assert totals["samples"] == sum(not r["is_context"] for r in rows if r["split"] == split)
+        assert totals["bytes"] == sum(s["bytes"] for s in shards)
+        wids = json.loads((config.out / fmt.WIDS_PATTERN.format(split=split)).read_text())
+        assert wids["__kind__"] == "wids-shard-index-v1" and wids["wids_version"] == 1
+        assert [(e["url"], e["nsamples"]) for e in wids["shardlist"]] == [
+            (s["name"], s["samples"] + s["context_samples"]) for s in shards]
+
+
+def test_fingerprint_follows_the_catalog_contents(catalog, tmp_path):
+    from playful.shards.manifest import catalog_fingerprint
+
+    copy, rec_id = broken_copy(catalog, tmp_path)
+    rows = cat.read_recordings(copy).to_pylist()
+    moved = tmp_path / "moved"
+    copy.rename(moved)
+    assert catalog_fingerprint(moved, rows) == catalog_fingerprint(catalog, rows)
+    with open(cat.frames_path(moved, rec_id), "ab") as f:
+        f.write(b"\0")
+    assert catalog_fingerprint(moved, rows) != catalog_fingerprint(catalog, rows)
+
+
+def test_card_recipe_runs_against_the_shards(built, monkeypatch):
+    config, manifest = built
+    card = (config.out / fmt.CARD_FILE).read_text()
+    assert card.startswith("---\nlicense: CC-BY-4.0\n") and set(FIELD_DOCS) == set(fmt.SAMPLE_FIELDS)
+    for needle in ("qx qy qz qw", "inv(T_wc[t]) @ T_wc[t+1]", "x right, y down, z forward",
+                   "Playful Interactions for Representation Learning", manifest["catalog"]["fingerprint"][:16]):
+        assert needle in card
+    monkeypatch.chdir(config.out)
+    scope: dict = {}
+    exec(compile(recipe_code(card), str(config.out / fmt.CARD_FILE), "exec"), scope)
+    assert len(scope["pairs"]) == manifest["splits"]["train"]["pairs"] > 0
+    assert len(scope["bc"]) == manifest["action_count"]
+    assert all(a[:2] == b[:2] == b"\xff\xd8" for a, b in scope["pairs"])
+
+
+def test_stale_temporary_folders_of_dead_runs_are_removed(catalog, tmp_path):
+    stale = tmp_path / "shards.partial-999999999"
+    stale.mkdir()
+    (stale / "train-000000.tar").write_bytes(b"half")
+    mine = tmp_path / f"shards.partial-{os.getppid()}"  # a live process: left alone
+    mine.mkdir()
+    shard(ShardConfig(catalog=catalog, out=tmp_path / "shards"))
+    assert not stale.exists() and mine.exists()
