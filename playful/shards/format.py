@@ -43,7 +43,7 @@ MANIFEST_FILE = "manifest.json"
 CARD_FILE = "README.md"
 WIDS_PATTERN = "{split}.wids.json"
 WIDS_FORMAT = "wids-shard-index-v1"
-MTIME = 0.0  # tar member mtime: fixed, so the same inputs give byte-identical shards
+MTIME = 0  # tar member mtime, fixed for byte-identical shards; an int (a float adds a pax header per member)
 
 # Field name -> JSON type(s) of every sample's .json; "null" where a value may be missing.
 SAMPLE_FIELDS: dict[str, tuple[str, ...]] = {

@@ -39,7 +39,7 @@ RECORD = tarfile.RECORDSIZE  # 10240: a closed tar stream is padded to a multipl
 TAR_USER = TAR_GROUP = "playful"  # fixed owner names: part of the byte-identical output
 # An int: tarfile (PAX, its default, which TarWriter keeps) adds a 1 KiB pax header
 # to every member whose mtime is a float, even 0.0.
-MTIME = int(fmt.MTIME)
+MTIME = fmt.MTIME
 
 
 # One encoder for all samples: json.dumps with options builds a new one per call.
