@@ -11,21 +11,17 @@ import numpy as np
 import pyarrow.parquet as pq
 import pytest
 
-from playful.ingest import IngestConfig, ingest
 from playful.ingest import catalog as cat
 from playful.shards import format as fmt
 from playful.shards.build import shard
 from playful.shards.card import FIELD_DOCS, recipe_code
 from playful.shards.config import ShardConfig
-from playful.synth import SynthConfig, synth
 
 
 @pytest.fixture(scope="module")
-def catalog(tmp_path_factory) -> Path:
-    tmp = tmp_path_factory.mktemp("build")
-    synth(SynthConfig(out=tmp / "videos", recordings=4, seconds=4, fps=10, env=("kitchen", "office", "lab", "garage")))
-    ingest(IngestConfig(videos=tmp / "videos", out=tmp / "catalog", fps=10, size=96, workers=1))
-    return tmp / "catalog"
+def catalog(synth_catalog) -> Path:
+    """The shared 4-recording synthetic catalog (tests/conftest.py); tests copy it before damaging it."""
+    return synth_catalog
 
 
 @pytest.fixture(scope="module")

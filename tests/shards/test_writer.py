@@ -12,7 +12,6 @@ import pyarrow.parquet as pq
 import pytest
 import webdataset as wds
 
-from playful.ingest import IngestConfig, ingest
 from playful.ingest import catalog as cat
 from playful.shards import format as fmt
 from playful.shards.build import read_recordings, write_shard_set
@@ -20,17 +19,14 @@ from playful.shards.config import ShardConfig
 from playful.shards.manifest import describe_catalog
 from playful.shards.select import select_segments
 from playful.shards.writer import encode_meta, write_shards
-from playful.synth import SynthConfig, synth
 
 SMALL = 60_000  # bytes: ~8 samples of the 96-px catalog per shard, so recordings cross many cuts
 
 
 @pytest.fixture(scope="module")
-def catalog(tmp_path_factory) -> Path:
-    tmp = tmp_path_factory.mktemp("writer")
-    synth(SynthConfig(out=tmp / "videos", recordings=4, seconds=4, fps=10, env=("kitchen", "office", "lab", "garage")))
-    ingest(IngestConfig(videos=tmp / "videos", out=tmp / "catalog", fps=10, size=96, workers=1))
-    return tmp / "catalog"
+def catalog(synth_catalog) -> Path:
+    """The shared 4-recording synthetic catalog (tests/conftest.py); tests copy it before damaging it."""
+    return synth_catalog
 
 
 def build(catalog: Path, out: Path, shard_size: int = SMALL, **options) -> tuple[ShardConfig, dict]:
