@@ -34,6 +34,7 @@ import webdataset as wds
 from playful.shards.format import MTIME, SAMPLE_FIELDS, sample_key, shard_name
 from playful.shards.readers import frames, pairs
 from playful.synth import SynthConfig
+from playful.synth.config import parse_size
 from playful.synth.environments import make_scene
 from playful.synth.motion import make_episode
 from playful.synth.recording import intrinsics_for, recording_rngs
@@ -153,18 +154,19 @@ def throughput(ds) -> tuple[float, int]:
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--shards", type=int, default=4)
+    ap.add_argument("--shards", type=int, default=4, help="shards to write (default 4)")
     ap.add_argument("--frames", type=int, default=2000, help="frames at home in each shard")
     ap.add_argument("--unique", type=int, default=300, help="distinct rendered frames, cycled")
-    ap.add_argument("--size", default="342x256", help="w x h; 256 px short side")
-    ap.add_argument("--offset", type=int, default=3)
+    ap.add_argument("--size", default="342x256",
+                    help="frame size WIDTHxHEIGHT in pixels (default 342x256: 256 px short side)")
+    ap.add_argument("--offset", type=int, default=3, help="pair offset in frames (default 3)")
     ap.add_argument("--repeats", type=int, default=2, help="runs of each measurement; the best counts")
     args = ap.parse_args()
     logging.basicConfig(level=logging.WARNING)
     warnings.filterwarnings("ignore", message="The given NumPy array is not writable")  # PIL's arrays
     torch.set_num_threads(1)
     cv2.setNumThreads(1)
-    size = tuple(int(v) for v in args.size.split("x"))
+    size = parse_size(args.size)
     with tempfile.TemporaryDirectory(prefix="playful-loader-") as tmp:
         jpegs = render_jpegs(args.unique, size)
         urls = write_shards(Path(tmp), jpegs, shards=args.shards, frames_per_shard=args.frames, offset=args.offset)

@@ -113,10 +113,11 @@ def write_benchmark(samples: int = 4000, jpeg_bytes: int = 40_000, shard_size: i
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--samples", type=int, default=4000)
-    parser.add_argument("--jpeg-bytes", type=int, default=40_000)
-    parser.add_argument("--shard-size", type=int, default=64_000_000)
-    parser.add_argument("--repeat", type=int, default=3)
+    parser.add_argument("--samples", type=int, default=4000, help="samples to write (default 4000)")
+    parser.add_argument("--jpeg-bytes", type=int, default=40_000, help="bytes of each fake JPEG (default 40000)")
+    parser.add_argument("--shard-size", type=int, default=64_000_000,
+                        help="largest shard in bytes (default 64000000)")
+    parser.add_argument("--repeat", type=int, default=3, help="runs of each writer; the best counts (default 3)")
     args = parser.parse_args()
     write_benchmark(args.samples, args.jpeg_bytes, args.shard_size, args.repeat)
 

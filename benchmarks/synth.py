@@ -14,7 +14,6 @@ from __future__ import annotations
 import argparse
 import tempfile
 import time
-from fractions import Fraction
 from pathlib import Path
 
 import av
@@ -23,7 +22,8 @@ import numpy as np
 from playful.synth import SynthConfig, synth
 from playful.synth.environments import make_scene
 from playful.synth.motion import make_episode
-from playful.synth.recording import intrinsics_for, recording_rngs
+from playful.synth.config import parse_size
+from playful.synth.recording import add_video_stream, intrinsics_for, recording_rngs
 from playful.synth.render import Renderer
 from playful.synth.scene import FrameState
 
@@ -40,14 +40,11 @@ def render_only(config: SynthConfig, frames: int) -> tuple[float, list[np.ndarra
     return len(images) / (time.perf_counter() - start), images
 
 
-def encode_only(images: list[np.ndarray], path: Path) -> float:
-    """The baseline: the same frames through the same encoder settings, nothing else."""
-    h, w = images[0].shape[:2]
+def encode_only(images: list[np.ndarray], path: Path, config: SynthConfig) -> float:
+    """The baseline: the same frames through the same encoder settings (synth's own stream), nothing else."""
     start = time.perf_counter()
     with av.open(str(path), "w") as out:
-        s = out.add_stream("libx264", rate=Fraction(10))
-        s.width, s.height, s.pix_fmt, s.thread_count = w, h, "yuv420p", 1
-        s.options = {"preset": "veryfast", "g": "10", "bf": "2", "crf": "20"}
+        s = add_video_stream(out, config)
         for img in images:
             out.mux(s.encode(av.VideoFrame.from_ndarray(img, format="rgb24")))
         out.mux(s.encode(None))
@@ -63,14 +60,14 @@ def full_synth(out: Path, **kwargs) -> tuple[float, float, int]:
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--demo-set", action="store_true", help="also generate and time the demo's data set")
-    ap.add_argument("--size", default="320x240")
+    ap.add_argument("--size", default="320x240", help="frame size WIDTHxHEIGHT in pixels (default 320x240)")
     args = ap.parse_args()
-    w, h = (int(v) for v in args.size.split("x"))
+    w, h = parse_size(args.size)
     with tempfile.TemporaryDirectory() as tmp:
         tmp = Path(tmp)
         base = SynthConfig(out=tmp / "r", size=(w, h), env=("kitchen",))
         render_fps, images = render_only(base, 200)
-        encode_fps = encode_only(images, tmp / "enc.mp4")
+        encode_fps = encode_only(images, tmp / "enc.mp4", base)
         print(f"render only, 1 core, {w}x{h}:   {render_fps:8.1f} frames/s")
         print(f"encode only, 1 core, {w}x{h}:   {encode_fps:8.1f} frames/s  (baseline)")
         fps1, _, _ = full_synth(tmp / "one", size=(w, h), recordings=2, seconds=30, workers=1)

@@ -21,12 +21,15 @@ def test_help_lists_only_working_commands():
         assert later not in commands
 
 
-def test_every_option_of_synth_is_explained():
+def test_every_option_of_every_command_is_explained():
+    import typer.main
+
+    group = typer.main.get_command(app)
+    for name, command in group.commands.items():
+        assert command.help, name
+        for param in command.params:
+            assert getattr(param, "help", None), f"play {name}: {param.name} has no help text"
     result = runner.invoke(app, ["synth", "--help"], env={"COLUMNS": "240"})
-    assert result.exit_code == 0
-    for option in ("--kind", "--recordings", "--seconds", "--fps", "--size", "--codec", "--env", "--seed",
-                   "--chapter-seconds", "--fisheye", "--hfov", "--imu-rate", "--workers", "--overwrite"):
-        assert option in result.output
     assert "default: 320x240" in result.output and "frames/s" in result.output
 
 

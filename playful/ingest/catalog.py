@@ -101,10 +101,11 @@ def partial(path: Path) -> Path:
     return path.with_name(path.name + PARTIAL)
 
 
-def write_json_atomic(path: Path, record: dict) -> None:
+def write_json_atomic(path: Path, record: dict, *, allow_nan: bool = True) -> None:
+    """Deterministic, readable JSON under a temporary name, then renamed."""
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = partial(path)
-    tmp.write_text(json.dumps(record, indent=2, sort_keys=True) + "\n")
+    tmp.write_text(json.dumps(record, indent=2, sort_keys=True, allow_nan=allow_nan) + "\n")
     os.replace(tmp, path)
 
 

@@ -88,7 +88,9 @@ def prepare_catalog(config: IngestConfig) -> None:
         try:
             found = json.loads(meta_path.read_text())
         except ValueError as err:
-            raise ValueError(f"{meta_path} is not valid JSON ({err}); pass --overwrite to start afresh") from err
+            if not config.overwrite:
+                raise ValueError(f"{meta_path} is not valid JSON ({err}); pass --overwrite to start afresh") from err
+            found = None  # rebuilt below, like a catalog made with other settings
         if found != wanted:
             if not config.overwrite:
                 diff = {k: found.get(k) for k in wanted if found.get(k) != wanted[k]}

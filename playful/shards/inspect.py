@@ -15,6 +15,7 @@ import pyarrow.parquet as pq
 
 from playful.ingest import catalog as cat
 from playful.shards import format as fmt
+from playful.shards.build import read_recordings
 
 
 def inspect_path(path: Path) -> dict:
@@ -40,7 +41,7 @@ def action_stats(vectors: list) -> dict:
 
 
 def inspect_catalog(path: Path) -> dict:
-    rows = cat.read_recordings(path).to_pylist()
+    rows = read_recordings(path)  # checked: a damaged catalog gets a message naming the file
     ok = [r for r in rows if r["status"] == "ok"]
     by_env: dict[str, dict] = defaultdict(lambda: {"recordings": 0, "frames": 0})
     for r in ok:

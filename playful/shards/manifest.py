@@ -15,7 +15,6 @@ from __future__ import annotations
 
 import hashlib
 import json
-import os
 from collections import Counter
 from collections.abc import Iterable
 from dataclasses import dataclass, field
@@ -181,18 +180,12 @@ def wids_index(split: str, shards: list[dict]) -> dict:
                           for s in shards if s["split"] == split]}
 
 
-def write_json(path: Path, value: dict) -> None:
-    """Deterministic, readable JSON under a temporary name, then renamed."""
-    tmp = path.with_name(path.name + ".partial")
-    tmp.write_text(json.dumps(value, indent=2, sort_keys=True, allow_nan=False) + "\n")
-    os.replace(tmp, path)
-
-
 def write_descriptors(folder: Path, manifest: dict) -> None:
     """The per-split wids indexes, then manifest.json (last: its presence marks a finished set)."""
     for split in manifest["splits"]:
-        write_json(Path(folder) / fmt.WIDS_PATTERN.format(split=split), wids_index(split, manifest["shards"]))
-    write_json(Path(folder) / fmt.MANIFEST_FILE, manifest)
+        cat.write_json_atomic(Path(folder) / fmt.WIDS_PATTERN.format(split=split),
+                              wids_index(split, manifest["shards"]), allow_nan=False)
+    cat.write_json_atomic(Path(folder) / fmt.MANIFEST_FILE, manifest, allow_nan=False)
 
 
 def file_sha256(path: Path) -> str:

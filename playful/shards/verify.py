@@ -165,12 +165,14 @@ def check_sample(shard: str, sample: dict) -> tuple[dict | None, list[Problem]]:
     key = sample["key"]
     if "jpg" in sample and cv2.imdecode(np.frombuffer(sample["jpg"], np.uint8), cv2.IMREAD_COLOR) is None:
         problems.append(Problem(shard, key, "the JPEG does not decode"))
+    if "json" not in sample:
+        return None, problems  # read_samples reports the missing member
     try:
-        meta = json.loads(sample["json"]) if "json" in sample else None
+        meta = json.loads(sample["json"])
     except ValueError as err:
         return None, problems + [Problem(shard, key, f"the JSON does not parse: {err}")]
-    if meta is None:
-        return None, problems
+    if not isinstance(meta, dict):  # a JSON null, number or list would crash the checks below
+        return None, problems + [Problem(shard, key, f"the JSON is not an object: {meta!r:.60}")]
     if set(meta) != set(fmt.SAMPLE_FIELDS):
         problems.append(Problem(shard, key, f"JSON fields differ from the schema: missing "
                                 f"{sorted(set(fmt.SAMPLE_FIELDS) - set(meta))}, extra {sorted(set(meta) - set(fmt.SAMPLE_FIELDS))}"))

@@ -54,7 +54,7 @@ class SynthConfig:
         if not (0 < self.fps <= 240):
             raise ValueError(f"--fps must be in (0, 240] frames per second, got {self.fps}")
         if not (0 < self.imu_rate <= 2000) or self.imu_rate < self.fps:
-            raise ValueError(f"--imu-rate must be in [fps, 2000] Hz, got {self.imu_rate}")
+            raise ValueError(f"--imu-rate must be in [--fps ({self.fps}), 2000] Hz, got {self.imu_rate}")
         self._check_size()
         if not self.env or any(not e or "/" in e or e.startswith(".") for e in self.env):
             raise ValueError(f"--env needs one or more folder-safe names, got {','.join(self.env)!r}")
@@ -65,7 +65,8 @@ class SynthConfig:
         if not self.fisheye and self.hfov >= 150.0:
             raise ValueError(f"--hfov {self.hfov} needs --fisheye: a pinhole camera cannot see 150 degrees or more")
         if not (1 <= self.first_number and self.first_number + self.recordings - 1 <= 9999):
-            raise ValueError("recording numbers must stay within 0001..9999 (GoPro naming)")
+            raise ValueError(f"recording numbers {self.first_number}..{self.first_number + self.recordings - 1} "
+                             "must stay within 0001..9999 (GoPro naming)")
         if self.workers < 0:
             raise ValueError(f"--workers must be 0 (auto) or positive, got {self.workers}")
 
@@ -81,8 +82,12 @@ class SynthConfig:
 
     @property
     def frame_rate(self) -> Fraction:
-        """The exact rational frame rate (29.97 becomes 30000/1001)."""
-        return Fraction(self.fps).limit_denominator(1001)
+        """The exact rational frame rate: NTSC rates snap to N*1000/1001 (29.97 -> 30000/1001)."""
+        rate = Fraction(self.fps).limit_denominator(1001)
+        ntsc = Fraction(round(self.fps * 1.001) * 1000, 1001)
+        if rate.denominator != 1 and abs(float(ntsc) - self.fps) < 0.005:
+            return ntsc
+        return rate
 
     @property
     def worker_count(self) -> int:

@@ -22,13 +22,13 @@ from dataclasses import replace
 import numpy as np
 
 from playful.synth import layout as lay
+from playful.synth.config import KINDS
 from playful.synth.furniture import BUILDERS, FREE_PIECES, WALL_PIECES, Mats
 from playful.synth.scene import PATTERNS, Lighting, Material, Primitive, Scene, as_pose_tuple, translation_pose
 from playful.synth.styles import BUILTIN, Style
 
 log = logging.getLogger(__name__)
 
-KINDS = ("play", "push", "stack")
 TARGET_COLOUR = (0.85, 0.05, 0.05)
 ENVIRONMENTS: dict[str, Style] = {s.name: s for s in BUILTIN}
 

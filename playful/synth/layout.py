@@ -14,7 +14,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from playful.synth.furniture import Piece
-from playful.synth.scene import Marker, Material, Primitive, as_pose_tuple
+from playful.synth.scene import Marker, Material, Primitive, as_pose_tuple, translation_pose
 
 WALL_GAP = 0.01  # m between a wall piece and its wall
 MARKER_OFFSET = 0.003  # m markers stand in front of their wall, so they never tie with it
@@ -164,9 +164,7 @@ def footprint_radius(obj: Primitive) -> float:
 def rest_on(obj: Primitive, x: float, y: float, z: float, yaw: float) -> Primitive:
     """``obj`` standing on a surface at height z, centred at (x, y), turned by yaw about z."""
     half_h = obj.size[0] if obj.shape == "sphere" else obj.size[2]
-    c, s = np.cos(yaw), np.sin(yaw)
-    pose = np.array([[c, -s, 0, x], [s, c, 0, y], [0, 0, 1, z + half_h], [0, 0, 0, 1.0]])
-    return obj.with_pose(pose)
+    return obj.with_pose(translation_pose(x, y, z + half_h, yaw))
 
 
 def scatter(layout: Layout, objects: list[Primitive], rng: np.random.Generator,

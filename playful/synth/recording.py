@@ -34,7 +34,7 @@ from playful.synth.environments import make_scene
 from playful.synth.motion import Episode, make_episode
 from playful.synth.render import Renderer
 from playful.synth.scene import FrameState, Intrinsics, Scene
-from playful.synth.telemetry import episode_series, payload_seconds, shift_series
+from playful.synth.telemetry import DEVICE, episode_series, payload_seconds, shift_series
 
 # A GoPro-like fisheye (k1..k4 of cv2.fisheye); wide but well inside its valid range.
 FISHEYE_DIST = (0.05, -0.01, 0.002, 0.0)
@@ -116,7 +116,7 @@ def write_chapter(path: Path, renderer: Renderer, episode: Episode, start: int, 
     duration = (stop - start) / float(config.frame_rate)
     series = shift_series(episode_series(episode), t0, duration)
     payloads = encode_payloads(series, duration=duration, payload_seconds=payload_seconds(config.frame_rate, config.imu_rate),
-                               device_name="playful synth")
+                               device_name=DEVICE)
     tmp = path.with_name(path.name + ".partial")
     render_s = encode_s = 0.0
     with av.open(str(tmp), "w", format="mp4") as container:

@@ -16,7 +16,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from playful.synth.play import Footprints, half_height, reach_along, work_surface_z
+from playful.synth.play import Footprints, _heading, half_height, reach_along, work_surface_z
 from playful.synth.scene import Scene
 from playful.synth.trajectory import STILL, Grasp, Push, Release, Script, grasp_to_camera
 
@@ -25,10 +25,6 @@ PRE = 0.12  # m the grasp point stays behind an object before the last, slow mov
 
 def _unit(yaw: float) -> np.ndarray:
     return np.array([np.cos(yaw), np.sin(yaw), 0.0])
-
-
-def _heading(v) -> float:
-    return float(np.arctan2(v[1], v[0]))
 
 
 def _region(scene: Scene) -> tuple[np.ndarray, np.ndarray] | None:

@@ -40,6 +40,3 @@ def imu_series(seconds: float = 2.0) -> list[SensorSeries]:
             SensorSeries("GYRO", "Gyroscope", "rad/s", t, gyro),
             SensorSeries("CORI", "CameraOrientation", "", f, cori),
             SensorSeries("GRAV", "Gravity Vector", "", f, grav)]
-
-
-# ---- agreement with the reference parser on the real files -------------------------

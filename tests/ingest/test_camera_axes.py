@@ -14,7 +14,6 @@ from playful.ingest.telemetry import (
     Payload, decode_payloads, read_telemetry)
 
 FILES = ("karma.mp4", "max-heromode.mp4")
-CHECKED = ("ACCL", "GYRO", "CORI", "GRAV", "GPS5", "GPS9", "IORI", "MAGN", "SHUT")
 
 
 

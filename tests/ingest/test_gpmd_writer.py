@@ -14,8 +14,6 @@ from playful.ingest.telemetry import (
     SensorSeries, decode_payloads, read_telemetry)
 from tests.ingest.helpers import imu_series, write_mp4
 
-FILES = ("karma.mp4", "max-heromode.mp4")
-CHECKED = ("ACCL", "GYRO", "CORI", "GRAV", "GPS5", "GPS9", "IORI", "MAGN", "SHUT")
 
 
 def test_mp4_round_trip_with_video_ours_and_reference(tmp_path, ref_extract):
@@ -107,6 +105,3 @@ def test_timing_the_format_cannot_carry_is_logged(caplog):
     with caplog.at_level(logging.WARNING, logger="playful.ingest.telemetry"):
         encode_payloads([series], duration=3.0)
     assert "ACCL: payload timing reproduces sample times only to" in caplog.text
-
-
-# ---- the axis convention, checked on the real files --------------------------------------

@@ -119,6 +119,3 @@ def test_corrupt_payload_names_file_payload_and_offset(tmp_path):
     write_mp4(path, [good[0], Payload(1.0, 1.0, bytes(bad))], seconds=2.0)
     with pytest.raises(GPMFError, match=r"broken.mp4 payload 1: byte 8: invalid FourCC"):
         read_telemetry(path)
-
-
-# ---- writing -------------------------------------------------------------------------------

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import os
+import re
 import shutil
 from pathlib import Path
 
@@ -104,7 +105,7 @@ def test_catalog_problems_name_the_file(catalog, tmp_path, damage):
         pq.write_table(table.slice(0, table.num_rows - 1), frames)
         bad = frames
     out = tmp_path / "shards"
-    with pytest.raises(ValueError, match=str(bad)):
+    with pytest.raises(ValueError, match=re.escape(str(bad))):
         shard(ShardConfig(catalog=copy, out=out, val=0.0))
     assert not out.exists() and sorted(p.name for p in tmp_path.iterdir()) == ["catalog"]
 

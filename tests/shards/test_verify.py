@@ -107,7 +107,7 @@ def test_bad_json_and_jpeg_are_named(copy):
     assert any("time='soon'" in m for m in mine)
 
 
-def test_a_missing_shard_and_counts_are_reported(copy):
+def test_a_missing_shard_is_reported(copy):
     path = first_train_shard(copy)
     path.unlink()
     assert any(p.shard == path.name and p.message == "missing" for p in verify(copy).problems)

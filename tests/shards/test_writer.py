@@ -173,5 +173,7 @@ def test_row_groups_read_selectively_give_the_same_shards(catalog, tmp_path):
     options = {"fraction": 0.5, "segment_frames": 8}
     build(catalog, tmp_path / "one", **options)
     build(copy, tmp_path / "many", **options)
-    for name in sorted(p.name for p in (tmp_path / "one").glob("*.tar")):
+    names = sorted(p.name for p in (tmp_path / "one").glob("*.tar"))
+    assert len(names) > 1 and names == sorted(p.name for p in (tmp_path / "many").glob("*.tar"))
+    for name in names:
         assert (tmp_path / "one" / name).read_bytes() == (tmp_path / "many" / name).read_bytes()

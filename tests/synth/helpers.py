@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from dataclasses import dataclass, fields
+from dataclasses import replace
 
 import cv2
 import numpy as np
@@ -24,19 +24,23 @@ def room_scene(cube=(2.1, 2.3), can=(2.3, 2.6), target=(1.8, 2.7), cube_yaw=0.3)
     return Scene("test", (6.0, 5.0, 2.8), GREY, (GREY,) * 4, GREY, (table, shelf, rug), objects, disk)
 
 
-@dataclass(frozen=True)
-class StagedScene(Scene):
-    """Declares the layout hints itself, so tests run whether or not Scene has them yet."""
-
-    work_surface_z: float | None = None
-    start_region: tuple[float, float, float, float] | None = None
-    support_surfaces: tuple[tuple[float, float, float, float, float], ...] = ()
-
-
 def staged(base: Scene, **hints) -> Scene:
     """``base`` with layout hints (work_surface_z, start_region, support_surfaces) set."""
-    keep = {f.name: getattr(base, f.name) for f in fields(base) if f.name not in hints}
-    return StagedScene(**keep, **hints)
+    return replace(base, **hints)
+
+
+def look_at(centre, target, roll: float = 0.0) -> np.ndarray:
+    """(4, 4) camera-to-world, OpenCV axes (x right, y down, z forward), world z up."""
+    c = np.asarray(centre, float)
+    z = np.asarray(target, float) - c
+    z /= np.linalg.norm(z)
+    x = np.cross(z, [0, 0, 1.0])
+    x /= np.linalg.norm(x)
+    y = np.cross(z, x)
+    R = np.stack([x, y, z], 1) @ cv2.Rodrigues(np.array([0, 0, roll]))[0]
+    T = np.eye(4)
+    T[:3, :3], T[:3, 3] = R, c
+    return T
 
 
 def grasp_points(scene: Scene, T_wc: np.ndarray) -> np.ndarray:

@@ -23,9 +23,14 @@ def test_bad_arguments_are_refused_with_the_flag_named(tmp_path, kwargs, message
 
 
 def test_frame_rate_is_exact_rational(tmp_path):
-    assert SynthConfig(out=tmp_path, fps=29.97).frame_rate.denominator in (100, 1001)
-    assert SynthConfig(out=tmp_path, fps=30000 / 1001).frame_rate == pytest.approx(30000 / 1001, abs=0)
+    from fractions import Fraction
+
+    assert SynthConfig(out=tmp_path, fps=29.97).frame_rate == Fraction(30000, 1001)
+    assert SynthConfig(out=tmp_path, fps=59.94).frame_rate == Fraction(60000, 1001)
+    assert SynthConfig(out=tmp_path, fps=23.976).frame_rate == Fraction(24000, 1001)
+    assert SynthConfig(out=tmp_path, fps=30000 / 1001).frame_rate == Fraction(30000, 1001)
     assert SynthConfig(out=tmp_path, fps=10).frame_rate == 10
+    assert SynthConfig(out=tmp_path, fps=12.5).frame_rate == Fraction(25, 2)
 
 
 def test_parse_size():

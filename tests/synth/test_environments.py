@@ -11,6 +11,7 @@ import pytest
 from playful.synth.environments import ENVIRONMENTS, TARGET_COLOUR, is_builtin, make_scene, style_for
 from playful.synth.render import Renderer
 from playful.synth.scene import FrameState, Intrinsics
+from tests.synth.helpers import look_at
 
 ENVS = list(ENVIRONMENTS)
 SEEDS = range(3)
@@ -146,12 +147,8 @@ def colour_signature(env: str, seed: int) -> np.ndarray:
     W, D, _ = s.room
     hist = np.zeros(64)
     for yaw in np.radians([0, 90, 180, 270]):
-        forward = np.array([np.cos(yaw), np.sin(yaw), -0.35])
-        z = forward / np.linalg.norm(forward)
-        x = np.cross(z, [0, 0, 1.0])
-        x /= np.linalg.norm(x)
-        T = np.eye(4)
-        T[:3, :3], T[:3, 3] = np.stack([x, np.cross(z, x), z], 1), (W / 2, D / 2, 1.4)
+        centre = np.array([W / 2, D / 2, 1.4])
+        T = look_at(centre, centre + np.array([np.cos(yaw), np.sin(yaw), -0.35]))
         rgb = renderer.render(FrameState(T, s.initial_object_poses(), 1.0)) // 64
         hist += np.bincount((rgb[..., 0] * 16 + rgb[..., 1] * 4 + rgb[..., 2]).ravel(), minlength=64)
     return hist / hist.sum()

@@ -18,7 +18,7 @@ from playful.synth.scene import (
     Scene,
     translation_pose,
 )
-from tests.synth.helpers import find_black_square, project
+from tests.synth.helpers import find_black_square, look_at, project
 
 GREY = Material((0.45, 0.45, 0.45))
 FISHEYE = Intrinsics(320, 240, 320 / 2 / np.radians(60), 320 / 2 / np.radians(60), 159.5, 119.5, "fisheye",
@@ -28,20 +28,6 @@ CAMERAS = {
     "distorted": Intrinsics(320, 240, 170.0, 172.0, 161.3, 118.2, "pinhole", (-0.12, 0.03, 0.001, -0.0005, 0.0)),
     "fisheye": FISHEYE,
 }
-
-
-def look_at(centre, target, roll: float = 0.0) -> np.ndarray:
-    """(4, 4) camera-to-world, OpenCV axes (x right, y down, z forward), world z up."""
-    c = np.asarray(centre, float)
-    z = np.asarray(target, float) - c
-    z /= np.linalg.norm(z)
-    x = np.cross(z, [0, 0, 1.0])
-    x /= np.linalg.norm(x)
-    y = np.cross(z, x)
-    R = np.stack([x, y, z], 1) @ cv2.Rodrigues(np.array([0, 0, roll]))[0]
-    T = np.eye(4)
-    T[:3, :3], T[:3, 3] = R, c
-    return T
 
 
 def marker_on_far_wall(x: float, z: float, side: float, D: float) -> Marker:
