@@ -182,7 +182,8 @@ def test_same_seed_same_bytes_other_seed_other_world(tmp_path):
 
     a, b, c = run("a", 5), run("b", 5), run("c", 6)
     assert a.keys() == b.keys() and len(a) == 10
-    assert all(a[k] == b[k] for k in a), "same seed must give byte-identical files"
+    differing = [str(k) for k in a if a[k] != b[k]]
+    assert not differing, f"same seed must give byte-identical files; these differ: {differing}"
     tum = [k for k in a if k.suffix == ".tum"]
     assert all(a[k] != c[k] for k in tum)
 
