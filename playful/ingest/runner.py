@@ -87,6 +87,8 @@ def prepare_catalog(config: IngestConfig) -> None:
     if meta_path.exists():
         try:
             found = json.loads(meta_path.read_text())
+            if not isinstance(found, dict):
+                raise ValueError("it is not a JSON object")
         except ValueError as err:
             if not config.overwrite:
                 raise ValueError(f"{meta_path} is not valid JSON ({err}); pass --overwrite to start afresh") from err

@@ -191,6 +191,8 @@ def prepare_output(config: ShardConfig) -> dict | None:
     path = out / fmt.MANIFEST_FILE
     try:
         previous = json.loads(path.read_text())
+        if not isinstance(previous, dict) or not isinstance(previous.get("options", {}), dict):
+            raise ValueError("it is not a manifest object")
     except (OSError, ValueError) as err:
         if config.overwrite:
             return None

@@ -253,3 +253,13 @@ def test_task_demonstrations_ingest_with_their_task_tag_and_gripper(tmp_path):
         _, T = read_tum(folder / f"{row['name']}.tum")
         trans, _ = relative_actions(T)
         assert np.abs(np.array(frames["raw_action"][:-1]) - trans).max() < 1e-6
+
+
+@pytest.mark.parametrize("content", ["{not json", "[1, 2]"])
+def test_a_damaged_catalog_json_is_named_and_overwrite_rebuilds(videos, tmp_path, content):
+    (tmp_path / "catalog.json").write_text(content)
+    config = IngestConfig(videos=videos / "office", out=tmp_path, fps=FPS, size=64, workers=1)
+    with pytest.raises(ValueError, match="catalog.json"):
+        ingest(config)
+    assert ingest(IngestConfig(videos=videos / "office", out=tmp_path, fps=FPS, size=64, workers=1,
+                               overwrite=True)).ok == 1

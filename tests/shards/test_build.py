@@ -171,3 +171,12 @@ def test_stale_temporary_folders_of_dead_runs_are_removed(catalog, tmp_path):
     mine.mkdir()
     shard(ShardConfig(catalog=catalog, out=tmp_path / "shards"))
     assert not stale.exists() and mine.exists()
+
+
+def test_a_manifest_of_the_wrong_shape_is_named(catalog, tmp_path):
+    out = tmp_path / "shards"
+    out.mkdir()
+    (out / fmt.MANIFEST_FILE).write_text("[]")
+    with pytest.raises(ValueError, match="no readable manifest.json"):
+        shard(ShardConfig(catalog=catalog, out=out))
+    assert shard(ShardConfig(catalog=catalog, out=out, overwrite=True)).shards
