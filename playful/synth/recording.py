@@ -19,6 +19,7 @@ Every file is written under a temporary name and renamed when complete.
 from __future__ import annotations
 
 import json
+import platform
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -137,6 +138,10 @@ def write_chapter(path: Path, renderer: Renderer, episode: Episode, start: int, 
     return render_s, encode_s
 
 
+# x264's AVX-512 kernels read memory they never wrote, so the same frames gave a different
+# bitstream from run to run (about one run in three, measured). SSE2 exists on every x86-64
+# CPU and costs about 5% of encoding time here; other CPUs keep x264's own choice.
+X264_DETERMINISTIC = {"x264-params": "asm=MMX2,SSE,SSE2"} if platform.machine().lower() in ("x86_64", "amd64") else {}
 def add_video_stream(container, config: SynthConfig):
     stream = container.add_stream(CODECS[config.codec], rate=config.frame_rate)
     stream.width, stream.height = config.size
@@ -144,9 +149,10 @@ def add_video_stream(container, config: SynthConfig):
     stream.thread_count = 1  # parallelism comes from one process per recording
     gop = str(max(1, int(round(config.fps))))
     if config.codec == "h264":
-        stream.options = {"preset": "veryfast", "g": gop, "bf": "2", "crf": "20"}
+        stream.options = {"preset": "veryfast", "g": gop, "bf": "2", "crf": "20"} | X264_DETERMINISTIC
     else:
-        stream.options = {"preset": "ultrafast", "g": gop, "crf": "24", "x265-params": "log-level=error"}
+        stream.options = {"preset": "ultrafast", "g": gop, "crf": "24",
+                          "x265-params": "log-level=error:pools=1:frame-threads=1"}
     return stream
 
 
