@@ -138,9 +138,10 @@ def write_chapter(path: Path, renderer: Renderer, episode: Episode, start: int, 
     return render_s, encode_s
 
 
-# x264's AVX-512 kernels read memory they never wrote, so the same frames gave a different
-# bitstream from run to run (about one run in three, measured). SSE2 exists on every x86-64
-# CPU and costs about 5% of encoding time here; other CPUs keep x264's own choice.
+# With its default kernels on an AVX-512 CPU, x264 gave a different bitstream for the same
+# frames in about one run in three (measured here); with AVX2, SSE2 or no asm, 12 runs in 12
+# were identical. SSE2 exists on every x86-64 CPU and costs about 5% of encoding time; other
+# CPUs keep x264's own choice.
 X264_DETERMINISTIC = {"x264-params": "asm=MMX2,SSE,SSE2"} if platform.machine().lower() in ("x86_64", "amd64") else {}
 def add_video_stream(container, config: SynthConfig):
     stream = container.add_stream(CODECS[config.codec], rate=config.frame_rate)
