@@ -32,8 +32,14 @@ __all__ = [
     "invert_pose",
     "relative_actions",
     "wxyz_to_xyzw",
+    "wrap_angle",
     "xyzw_to_wxyz",
 ]
+
+
+def wrap_angle(a):
+    """Angle(s) in radians wrapped to [-pi, pi): the short way round."""
+    return (np.asarray(a) + np.pi) % (2 * np.pi) - np.pi
 
 
 def quat_normalize(q: np.ndarray) -> np.ndarray:

@@ -13,8 +13,17 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from playful.geometry import wrap_angle
 from playful.synth.scene import Primitive, Scene
-from playful.synth.trajectory import STILL, Grasp, Release, Script, camera_rotation, grasp_to_camera, rot_z
+from playful.synth.trajectory import (
+    STILL,
+    Grasp,
+    Release,
+    Script,
+    camera_rotation,
+    grasp_to_camera,
+    rot_z,
+)
 
 # The scene as a walker sees it.
 FLAT = 0.05  # furniture lower than this (rugs) is walked over
@@ -213,7 +222,7 @@ class _Play:
         return float(np.clip(self.pitch + self.rng.normal(0, spread), *np.radians([21, 40])))
 
     def face(self, yaw: float, pitch: float | None = None) -> None:
-        turn = abs((yaw - self.script.last[3] + np.pi) % (2 * np.pi) - np.pi)
+        turn = abs(wrap_angle(yaw - self.script.last[3]))
         if turn > 0.3:
             self.script.phase("turn")
             self.script.key(1.875 * turn / self.rng.uniform(1.5, 3.0), yaw=yaw, pitch=pitch, env=(1, 0, 0))
@@ -279,7 +288,7 @@ class _Play:
         d = things[self.rng.integers(len(things))] - self.script.last[:3]
         yaw, pitch = _heading(d), np.clip(np.arctan2(-d[2], np.hypot(d[0], d[1])), *np.radians([17, 50]))
         self.script.phase("look")
-        turn = abs((yaw - self.script.last[3] + np.pi) % (2 * np.pi) - np.pi)
+        turn = abs(wrap_angle(yaw - self.script.last[3]))
         self.script.key(max(0.4, 1.875 * turn / self.rng.uniform(1.5, 3.0)), yaw=yaw, pitch=pitch)
         self.script.hold(self.rng.uniform(0.8, 2.2))
         self.script.key(0.6, pitch=self.pitch)

@@ -16,9 +16,23 @@ from __future__ import annotations
 
 import numpy as np
 
-from playful.synth.play import Footprints, _heading, half_height, reach_along, work_surface_z
+from playful.geometry import wrap_angle
+from playful.synth.play import (
+    Footprints,
+    _heading,
+    half_height,
+    reach_along,
+    work_surface_z,
+)
 from playful.synth.scene import Scene
-from playful.synth.trajectory import STILL, Grasp, Push, Release, Script, grasp_to_camera
+from playful.synth.trajectory import (
+    STILL,
+    Grasp,
+    Push,
+    Release,
+    Script,
+    grasp_to_camera,
+)
 
 PRE = 0.12  # m the grasp point stays behind an object before the last, slow move in
 
@@ -66,7 +80,7 @@ def _approach(s: Script, pre: np.ndarray, yaw: float, pitch: float, rng: np.rand
     side = np.array([-chord[1], chord[0], 0.0]) / max(np.linalg.norm(chord[:2]), 1e-9)
     via = (here[:3] + cam) / 2 + side * rng.normal(0, 0.05) + (0, 0, rng.normal(0, 0.02))
     dt = np.linalg.norm(chord) / rng.uniform(0.5, 0.8) / 2 + 0.2
-    turn = (yaw - here[3] + np.pi) % (2 * np.pi) - np.pi
+    turn = wrap_angle(yaw - here[3])
     s.key(dt, pos=via, yaw=here[3] + turn / 2, pitch=(here[4] + pitch) / 2, env=(0.6, 0, 0), stop=False)
     s.key_grasp(dt, pre, yaw, pitch, env=(0.4, 0, 0))
 

@@ -20,6 +20,7 @@ from typing import Union
 
 import numpy as np
 
+from playful.geometry import wrap_angle
 from playful.synth import imu
 from playful.synth.scene import Grabber, Scene
 
@@ -269,7 +270,7 @@ class Script:
         if pos is not None:
             s[:3] = pos
         if yaw is not None:
-            s[3] += (yaw - s[3] + np.pi) % (2 * np.pi) - np.pi
+            s[3] += wrap_angle(yaw - s[3])
         for i, value in ((4, pitch), (5, roll)):
             s[i] = s[i] if value is None else value
         s[6:] = s[6:] if env is None else env
@@ -280,7 +281,7 @@ class Script:
     def key_grasp(self, dt: float, grasp_world, yaw: float, pitch: float, **kw) -> None:
         """Append a key whose grasp point is at ``grasp_world`` (roll kept unless given)."""
         roll = kw.pop("roll", self.states[-1][5])
-        yaw = self.states[-1][3] + (yaw - self.states[-1][3] + np.pi) % (2 * np.pi) - np.pi
+        yaw = self.states[-1][3] + wrap_angle(yaw - self.states[-1][3])
         pos = grasp_to_camera(grasp_world, yaw, pitch, roll, self.grabber)
         self.key(dt, pos=pos, yaw=yaw, pitch=pitch, roll=roll, **kw)
 

@@ -14,17 +14,13 @@ import numpy as np
 import pyarrow.parquet as pq
 import pytest
 
-from playful.geometry import pose_from_tq, relative_actions
+from playful.geometry import relative_actions
 from playful.ingest import IngestConfig, ingest
 from playful.ingest import catalog as cat
 from playful.synth import SynthConfig, synth
+from tests.helpers import read_tum
 
 FPS = 10
-
-
-def read_tum(path) -> tuple[np.ndarray, np.ndarray]:
-    rows = np.loadtxt(path, comments="#")
-    return rows[:, 0], pose_from_tq(rows[:, 1:4], rows[:, 4:8])
 
 
 def frames_of(out, row) -> dict:

@@ -8,22 +8,26 @@ import av
 import numpy as np
 import pytest
 
-from playful.geometry import matrix_to_rotvec, pose_from_tq, quat_to_matrix, rotvec_to_matrix
-from playful.ingest.camera_axes import cori_to_world_from_camera, grav_to_opencv, imu_to_opencv
+from playful.geometry import (
+    matrix_to_rotvec,
+    quat_to_matrix,
+    rotvec_to_matrix,
+)
+from playful.ingest.camera_axes import (
+    cori_to_world_from_camera,
+    grav_to_opencv,
+    imu_to_opencv,
+)
 from playful.ingest.telemetry import read_telemetry
 from playful.synth import SynthConfig, synth
 from playful.synth.environments import make_scene
 from playful.synth.motion import make_episode
 from playful.synth.recording import recording_rngs
 from playful.synth.scene import Intrinsics
+from tests.helpers import read_tum
 from tests.synth.helpers import find_black_square, project
 
 FPS = 10
-
-
-def read_tum(path) -> tuple[np.ndarray, np.ndarray]:
-    rows = np.loadtxt(path, comments="#")
-    return rows[:, 0], pose_from_tq(rows[:, 1:4], rows[:, 4:8])
 
 
 def decoded_frames(path) -> tuple[list[np.ndarray], np.ndarray]:
