@@ -4,7 +4,7 @@
     python benchmarks/shard_write.py --samples 2000 --jpeg-bytes 100000
 
 The writer (``playful.shards.writer.write_shards``: JSON encoding, size planning
-with context copies, sha256 while writing, webdataset.TarWriter) writes in-memory
+with context copies, tar headers, sha256 while writing) writes in-memory
 samples into 64 MB shards; the baseline writes the very bytes it produced (names,
 JPEGs, JSON, context copies included) with ``tarfile`` into as many files, once
 plain and once sha256-hashing the stream as the writer does. All go to the same

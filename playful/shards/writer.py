@@ -22,13 +22,12 @@ import hashlib
 import json
 import logging
 import math
+import os
 import tarfile
 from collections import deque
 from collections.abc import Iterable, Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
-
-import webdataset as wds
 
 from . import format as fmt
 
@@ -37,8 +36,9 @@ log = logging.getLogger(__name__)
 BLOCK = tarfile.BLOCKSIZE    # 512: tar header and member padding unit
 RECORD = tarfile.RECORDSIZE  # 10240: a closed tar stream is padded to a multiple of this
 TAR_USER = TAR_GROUP = "playful"  # fixed owner names: part of the byte-identical output
-# An int: tarfile (PAX, its default, which TarWriter keeps) adds a 1 KiB pax header
-# to every member whose mtime is a float, even 0.0.
+MODE = 0o444                      # member mode (webdataset.TarWriter's default, which the writer used)
+# An int: tarfile's PAX format (its default; the bytes tar_header reproduces) adds a 1 KiB
+# pax header to every member whose mtime is a float, even 0.0.
 MTIME = fmt.MTIME
 
 
@@ -159,28 +159,115 @@ class _Lookahead:
         return self._by_key[key]
 
 
-class _HashingFile:
-    """The tar stream's file: counts and sha256-hashes what tarfile writes, on the way through.
+def _header_template() -> tuple[bytes, int]:
+    """tarfile's header of an empty-named, empty member with the writer's fields; its checksum base.
 
-    In line, not on a thread: with one CPU (where this was measured) a hashing thread
-    only added switching; hashing here saves reading every shard back.
+    The base is the checksum of the template less its (NUL) name and its size field's bytes, so a
+    member's checksum is the base plus the byte sums of its name and size field.
+    """
+    info = tarfile.TarInfo("")
+    info.mode, info.mtime, info.uname, info.gname = MODE, MTIME, TAR_USER, TAR_GROUP
+    buf = info.tobuf(tarfile.PAX_FORMAT, tarfile.ENCODING, "surrogateescape")
+    assert len(buf) == BLOCK, "the template needs no pax header"
+    return buf, sum(buf[:148]) + 8 * ord(" ") + sum(buf[156:]) - sum(buf[124:136])
+
+
+_TEMPLATE, _CHKSUM_BASE = _header_template()
+_MODE_TO_SIZE = _TEMPLATE[100:124]       # mode, uid, gid: fixed
+_MTIME_FIELD = _TEMPLATE[136:148]        # mtime: fixed
+_TYPE_TO_END = _TEMPLATE[156:]           # type, linkname, magic, version, uname, gname, dev*, prefix
+_SIZE_LIMIT = 8 ** 11                   # larger sizes overflow the size field: tarfile adds a pax header
+_NUL = bytes(RECORD)                    # padding and the end marker are slices of this
+
+
+def tar_header(name: str, size: int) -> bytes:
+    """The header bytes ``tarfile`` (PAX format, its default) writes for a member of ``size`` bytes.
+
+    Members are regular files with the fixed mode, mtime and owner above. A short ASCII name
+    takes one ustar block, built here from the template (tarfile's per-member TarInfo copy,
+    field encoding and checksum are most of what it spends per member); any other name goes
+    to tarfile itself, which puts a pax header first.
+    """
+    if len(name) <= tarfile.LENGTH_NAME and name.isascii() and 0 <= size < _SIZE_LIMIT:
+        raw, field_ = name.encode("ascii"), b"%011o\0" % size
+        chksum = _CHKSUM_BASE + sum(raw) + sum(field_)
+        return b"".join((raw, _NUL[:tarfile.LENGTH_NAME - len(raw)], _MODE_TO_SIZE, field_, _MTIME_FIELD,
+                         b"%06o\0 " % chksum, _TYPE_TO_END))
+    info = tarfile.TarInfo(name)
+    info.size, info.mode, info.mtime, info.uname, info.gname = size, MODE, MTIME, TAR_USER, TAR_GROUP
+    return info.tobuf(tarfile.PAX_FORMAT, tarfile.ENCODING, "surrogateescape")
+
+
+class _TarStream:
+    """A tar file written straight to disk, sha256-hashed and counted on the way through.
+
+    The bytes are those ``tarfile.open(mode="w|")`` (what webdataset.TarWriter opens) writes
+    for the same members: headers from ``tar_header``, data padded to 512, two zero blocks at
+    the end, zeros up to a whole 10240-byte record. Members gather as a list of buffers (the
+    JPEG bytes are not copied) written ~1 MiB at a time with one writev; tarfile instead copies
+    every member through its 10 KiB record buffer and writes it 10 KiB at a time.
+
+    Hashing is in line, not on a thread: on 2 cores a thread hashing and writing the ~1 MiB
+    batches measured no faster; hashing here saves reading every shard back.
     """
 
-    def __init__(self, path: Path):
-        self._f, self.sha, self.count = open(path, "wb"), hashlib.sha256(), 0
+    FLUSH_BYTES = 1 << 20
 
-    def write(self, data) -> int:
-        self.sha.update(data)
-        self.count += len(data)
-        return self._f.write(data)
+    def __init__(self, path: Path):
+        self._f, self.sha, self.count = open(path, "wb", buffering=0), hashlib.sha256(), 0
+        self._parts: list = []
+        self._pending = 0
+
+    def add(self, name: str, data) -> None:
+        """Append one member: header, data, padding."""
+        size = len(data)
+        header, pad = tar_header(name, size), -size % BLOCK
+        update, parts = self.sha.update, self._parts
+        update(header)
+        update(data)
+        parts.append(header)
+        parts.append(data)
+        if pad:
+            zeros = _NUL[:pad]
+            update(zeros)
+            parts.append(zeros)
+        self._pending += len(header) + size + pad
+        if self._pending >= self.FLUSH_BYTES or len(parts) >= _IOV_MAX - 3:
+            self._flush()
+
+    def _flush(self) -> None:
+        parts, self._parts = self._parts, []
+        n, self.count, self._pending = self._pending, self.count + self._pending, 0
+        if not parts:
+            return
+        done = _writev(self._f.fileno(), parts) if _writev else 0
+        if done < n:  # a short write (or no writev): the rest in one piece
+            rest = memoryview(b"".join(parts))[done:]
+            while rest:
+                rest = rest[self._f.write(rest):]
 
     def close(self) -> str:
-        """Close the file; the sha256 hex digest of everything written."""
+        """End the tar (two zero blocks, padding to a record), close the file; the sha256 hex digest."""
+        end = 2 * BLOCK + -(self.count + self._pending + 2 * BLOCK) % RECORD
+        zeros = _NUL[:end]
+        self.sha.update(zeros)
+        self._parts.append(zeros)
+        self._pending += end
+        self._flush()
         self._f.close()
         return self.sha.hexdigest()
 
     def abort(self) -> None:
         self._f.close()
+
+
+_writev = getattr(os, "writev", None)  # not on Windows: there the parts are joined and written
+try:
+    _IOV_MAX = min(os.sysconf("SC_IOV_MAX"), 1024)  # buffers one writev takes
+except (AttributeError, ValueError, OSError):
+    _IOV_MAX = 1024
+if _IOV_MAX < 16:  # -1: no limit reported
+    _IOV_MAX = 1024
 
 
 @dataclass
@@ -196,8 +283,7 @@ class _OpenShard:
     owed_bytes: int = 0
 
     def __post_init__(self):
-        self._hash = _HashingFile(self.path)
-        self._tar = wds.TarWriter(self._hash, user=TAR_USER, group=TAR_GROUP, encoder=False, mtime=MTIME)
+        self._tar = _TarStream(self.path)
 
     def bytes_with(self, sample: dict, partner: dict | None) -> int:
         """Member bytes if ``sample`` were added and the shard then closed with its context."""
@@ -205,7 +291,9 @@ class _OpenShard:
         return self.members + sample["_bytes"] + owed + (partner["_context_bytes"] if partner else 0)
 
     def add(self, sample: dict, partner: dict | None) -> None:
-        self._tar.write({"__key__": sample["__key__"], "jpg": sample["jpg"], "json": sample["json"]})
+        key = sample["__key__"]
+        self._tar.add(key + ".jpg", sample["jpg"])  # webdataset's member order: extensions sorted
+        self._tar.add(key + ".json", sample["json"])
         self.members += sample["_bytes"]
         self.metas.append(sample["meta"])
         self.owed_bytes -= self.owed.pop(sample["__key__"], 0)
@@ -219,16 +307,15 @@ class _OpenShard:
         home, contexts = len(self.metas), [stream.get(key, 0) for key in list(self.owed)]
         for sample in contexts:
             self.add(context_copy(sample), None)
-        self._tar.close()
-        sha256 = self._hash.close()
+        sha256 = self._tar.close()
         expected = tar_file_bytes(self.members)
-        assert self._hash.count == expected, f"{self.path}: wrote {self._hash.count} bytes, planned {expected}"
-        info = ShardInfo(self.name, self.split, sha256, home, len(contexts), self._hash.count)
+        assert self._tar.count == expected, f"{self.path}: wrote {self._tar.count} bytes, planned {expected}"
+        info = ShardInfo(self.name, self.split, sha256, home, len(contexts), self._tar.count)
         log.info("wrote %s: %d samples + %d context, %d bytes", info.name, home, len(contexts), info.bytes)
         return info, self.metas
 
     def abort(self) -> None:
-        self._hash.abort()
+        self._tar.abort()
 
 
 def write_shards(samples: Iterable[dict], folder: Path, *, shard_size: int

@@ -2,7 +2,10 @@
 
 from __future__ import annotations
 
+import hashlib
+import io
 import json
+import os
 import shutil
 import tarfile
 from collections import Counter
@@ -14,11 +17,12 @@ import webdataset as wds
 
 from playful.ingest import catalog as cat
 from playful.shards import format as fmt
+from playful.shards import writer
 from playful.shards.build import read_recordings, write_shard_set
 from playful.shards.config import ShardConfig
 from playful.shards.manifest import describe_catalog
 from playful.shards.select import select_segments
-from playful.shards.writer import encode_meta, write_shards
+from playful.shards.writer import encode_meta, tar_header, write_shards
 
 SMALL = 60_000  # bytes: ~8 samples of the 96-px catalog per shard, so recordings cross many cuts
 
@@ -177,3 +181,57 @@ def test_row_groups_read_selectively_give_the_same_shards(catalog, tmp_path):
     assert len(names) > 1 and names == sorted(p.name for p in (tmp_path / "many").glob("*.tar"))
     for name in names:
         assert (tmp_path / "one" / name).read_bytes() == (tmp_path / "many" / name).read_bytes()
+
+
+@pytest.mark.parametrize("name", ["a_000001.jpg", "x" * 100, "x" * 101, "é_000001.json", ""])
+@pytest.mark.parametrize("size", [0, 1, 511, 512, 40_000, 8 ** 11 - 1, 8 ** 11])
+def test_tar_header_is_tarfiles(name, size):
+    info = tarfile.TarInfo(name)
+    info.size, info.mode, info.mtime, info.uname, info.gname = size, 0o444, 0, "playful", "playful"
+    assert tar_header(name, size) == info.tobuf(tarfile.PAX_FORMAT, tarfile.ENCODING, "surrogateescape")
+
+
+def tarwriter_bytes(path: Path) -> bytes:
+    """The shard's members written again with webdataset.TarWriter, as the writer once wrote them."""
+    with tarfile.open(path) as tar:
+        members = [(m.name, tar.extractfile(m).read()) for m in tar.getmembers()]
+    buf = io.BytesIO()
+    with wds.TarWriter(buf, user="playful", group="playful", encoder=False, mtime=0) as w:
+        for i in range(0, len(members), 2):
+            (jpg_name, jpg), (json_name, data) = members[i:i + 2]
+            key = jpg_name.removesuffix(".jpg")
+            assert json_name == key + ".json"
+            w.write({"__key__": key, "jpg": jpg, "json": data})
+    return buf.getvalue()
+
+
+def mixed_samples() -> list[dict]:
+    keys = ["r" * 120 + f"_{i:06d}" for i in range(4)] + ["é_000001"] + [f"s_{i:06d}" for i in range(40)]
+    partners = {keys[0]: keys[2], keys[1]: keys[3]} | {keys[i]: keys[i + 2] for i in range(5, len(keys) - 2)}
+    samples = synthetic(keys, 0, partner_of=partners)
+    for i, s in enumerate(samples):
+        s["jpg"] = bytes([i]) * (i * 977 % 6000)  # sizes at and off 512 boundaries, 0 among them
+    return samples
+
+
+def test_shards_are_the_bytes_webdataset_tarwriter_writes(tmp_path):
+    written = list(write_shards(mixed_samples(), tmp_path, shard_size=40_000))
+    assert len(written) > 3 and any(info.context_samples for info, _ in written)
+    for info, _ in written:
+        data = (tmp_path / info.name).read_bytes()
+        assert data == tarwriter_bytes(tmp_path / info.name), info.name
+        assert hashlib.sha256(data).hexdigest() == info.sha256 and len(data) == info.bytes
+
+
+@pytest.mark.parametrize("writev", ["short", "none"])
+def test_short_writes_and_no_writev_give_the_same_bytes(tmp_path, monkeypatch, writev):
+    (tmp_path / "plain").mkdir(), (tmp_path / "other").mkdir()
+    list(write_shards(mixed_samples(), tmp_path / "plain", shard_size=40_000))
+    short = lambda fd, parts: os.write(fd, parts[0])  # a short write: the first buffer only
+    monkeypatch.setattr(writer, "_writev", None if writev == "none" else short)
+    monkeypatch.setattr(writer._TarStream, "FLUSH_BYTES", 5000)
+    list(write_shards(mixed_samples(), tmp_path / "other", shard_size=40_000))
+    names = sorted(p.name for p in (tmp_path / "plain").glob("*.tar"))
+    assert names and names == sorted(p.name for p in (tmp_path / "other").glob("*.tar"))
+    for name in names:
+        assert (tmp_path / "plain" / name).read_bytes() == (tmp_path / "other" / name).read_bytes()
