@@ -16,7 +16,7 @@ from rich.table import Table
 from playful import __version__
 
 app = typer.Typer(
-    help="playful: turn play videos into pose-labelled training data, and make a synthetic GoPro world to test it on.",
+    help="playful: turn play videos into pose-labelled training data, train representations and policies on it, and make a synthetic GoPro world to test it all on.",
     no_args_is_help=True,
     add_completion=False,
     pretty_exceptions_enable=False,
@@ -211,6 +211,149 @@ def inspect(
     else:
         for line in summary_lines(summary):
             typer.echo(line)
+
+
+@app.command()
+def train(
+    shards: Path = typer.Argument(Path("shards"), help="Shard folder written by play shard."),
+    objective: str = typer.Option("temporal-byol", help="temporal-byol (PLAY), instance-byol, ae, vae (pretraining) or bc (behaviour cloning)."),
+    out: Path = typer.Option(None, help="Run folder. Default: runs/<objective>."),
+    steps: int = typer.Option(None, help="Optimizer steps. Default: 4500 for pretraining, 1000 for bc (the paper's)."),
+    batch_size: int = typer.Option(64, help="Samples per step and rank (pairs for temporal-byol)."),
+    lr: float = typer.Option(3e-4, help="Peak AdamW learning rate (linear warm-up, then cosine decay to 0)."),
+    weight_decay: float = typer.Option(0.0, help="AdamW weight decay."),
+    warmup_steps: int = typer.Option(None, help="Warm-up steps. Default: 5% of --steps, at most 200."),
+    image_size: int = typer.Option(224, help="Side of the square training crops in pixels (112 or 64 make CPU runs practical)."),
+    layers: int = typer.Option(3, help="AlexNet convs to pretrain (3 as in the paper; 4, 5 for its ablation). For bc: convs copied from --init."),
+    init: str = typer.Option("scratch", help="bc only: scratch, a pretraining run folder or its encoder.pt, or imagenet:PATH (torchvision AlexNet state dict)."),
+    action_space: str = typer.Option("stored", help="bc only: stored (the shards' normalised actions) or manifest (standardised with the manifest's train mean/std)."),
+    direction_weight: float = typer.Option(0.1, help="bc only: weight of the direction term (1 - cos) beside the MSE."),
+    ema_base: float = typer.Option(0.996, help="BYOL target decay at step 0; rises along a cosine to 1."),
+    split: str = typer.Option("train", help="Shard split to train on."),
+    shuffle: int = typer.Option(1000, help="Sample shuffle buffer size (0: shard order)."),
+    workers: int = typer.Option(-1, help="DataLoader worker processes decoding shards; -1: min(4, cores - 1)."),
+    device: str = typer.Option("auto", help="auto (CUDA if available), cpu or cuda."),
+    precision: str = typer.Option("auto", help="auto (bf16 autocast on CUDA, fp32 on CPU), fp32 or bf16."),
+    compile: bool = typer.Option(False, help="torch.compile the model (CUDA; slow to start)."),
+    seed: int = typer.Option(0, help="Seed of weights, data order and augmentations."),
+    checkpoint_every: int = typer.Option(500, help="Write checkpoint.pt every N steps (and at the end)."),
+    log_every: int = typer.Option(10, help="Append a metrics.jsonl row every N steps."),
+    resume: bool = typer.Option(False, help="Continue from OUT/checkpoint.pt."),
+    overwrite: bool = typer.Option(False, help="Replace a run already in OUT."),
+    quiet: bool = typer.Option(False, "--quiet", "-q", help="No progress or summary."),
+) -> None:
+    """Pretrain an encoder (temporal BYOL by default) or train a BC policy on shards; writes a run folder."""
+    from playful.train import TrainConfig
+    from playful.train.loop import train as run_train
+
+    try:
+        config = TrainConfig(shards=shards, objective=objective, out=out, steps=steps, batch_size=batch_size, lr=lr,
+                             weight_decay=weight_decay, warmup_steps=warmup_steps, image_size=image_size,
+                             layers=layers, init=init, action_space=action_space, direction_weight=direction_weight,
+                             ema_base=ema_base, split=split, shuffle=shuffle, workers=workers, device=device,
+                             precision=precision, compile=compile, seed=seed, checkpoint_every=checkpoint_every,
+                             log_every=log_every, resume=resume, overwrite=overwrite)
+        with _train_progress(quiet) as progress:
+            bar = progress.add_task(f"{config.objective}", total=config.steps, loss=float("nan"), speed=0.0)
+            summary = run_train(config, on_step=lambda i: progress.update(bar, completed=i.step, loss=i.loss,
+                                                                          speed=i.images_per_s))
+    except (ValueError, OSError, FloatingPointError) as err:
+        fail(str(err))
+    if not quiet:
+        console.print(f"{summary.objective}: {summary.steps} steps"
+                      + (f" (resumed at {summary.resumed_from})" if summary.resumed_from else "")
+                      + f", final loss {summary.final_loss:.4f}, {summary.images_per_s:.0f} images/s, "
+                      f"{summary.seconds:.0f} s -> {escape(summary.weights)}", soft_wrap=True)
+
+
+@app.command(name="eval")
+def eval_(
+    run: Path = typer.Argument(..., help="A bc run folder (or its policy.pt)."),
+    shards: Path = typer.Argument(Path("shards"), help="Shard folder with the split to score."),
+    split: str = typer.Option("test", help="Split to score: test, val or train."),
+    batch_size: int = typer.Option(128, help="Frames per forward pass."),
+    device: str = typer.Option("auto", help="auto, cpu or cuda."),
+    as_json: bool = typer.Option(False, "--json", help="Print the result as JSON."),
+) -> None:
+    """Score a BC policy: MSE of predicted actions (the paper's metric), cosine, angle, per recording."""
+    import json
+
+    from playful.train import EvalConfig, evaluate
+
+    try:
+        result = evaluate(EvalConfig(run=run, shards=shards, split=split, batch_size=batch_size, device=device))
+    except (ValueError, OSError) as err:
+        fail(str(err))
+    if as_json:
+        typer.echo(json.dumps(result.to_json_dict(), indent=2))
+        return
+    table = Table(title=f"play eval {escape(str(run))} on {escape(str(shards))} [{split}] ({result.action_space} actions)")
+    for col in ("recording", "env", "samples", "MSE", "cosine", "angle (deg)"):
+        table.add_column(col, justify="right")
+    for r in result.recordings:
+        table.add_row(r["recording"], r["env"], str(r["samples"]), f"{r['mse']:.4f}", _num(r["cosine"]),
+                      _num(r["angle_deg"], 1))
+    table.add_row("all", "", str(result.samples), f"{result.mse:.4f}", _num(result.cosine), _num(result.angle_deg, 1),
+                  style="bold")
+    console.print(table)
+
+
+def _num(v, digits: int = 3) -> str:
+    return "-" if v is None else f"{v:.{digits}f}"
+
+
+@app.command()
+def demo(
+    out: Path = typer.Option(Path("demo"), help="Folder for everything the demo makes (videos, catalogs, shards, runs, report)."),
+    methods: str = typer.Option("BC,PLAY", help="Table columns, comma-separated: BC, PLAY, instance-BYOL, AE, VAE."),
+    play_recordings: int = typer.Option(6, help="Synthetic play recordings (6 rooms)."),
+    play_seconds: float = typer.Option(40.0, help="Length of each play recording in seconds (10 fps)."),
+    push_demos: int = typer.Option(30, help="Push demonstrations in the 4 training rooms."),
+    test_demos: int = typer.Option(12, help="Push demonstrations in the unseen test room."),
+    image_size: int = typer.Option(64, help="Training crop size in pixels."),
+    batch_size: int = typer.Option(32, help="Batch size of pretraining and BC."),
+    pretrain_steps: int = typer.Option(300, help="Pretraining steps per pretrained method."),
+    bc_steps: int = typer.Option(250, help="BC steps per method."),
+    workers: int = typer.Option(-1, help="DataLoader workers; -1: min(4, cores - 1)."),
+    seed: int = typer.Option(0, help="Seed of the world, the splits and training."),
+    overwrite: bool = typer.Option(False, help="Empty OUT first if it holds anything."),
+) -> None:
+    """Run the whole path on synthetic data: synth, ingest, shard, pretrain, BC, eval; prints the Table-1 comparison."""
+    from playful.demo import DemoConfig
+    from playful.demo import demo as run_demo
+
+    try:
+        config = DemoConfig(out=out, methods=tuple(m.strip() for m in methods.split(",") if m.strip()),
+                            play_recordings=play_recordings, play_seconds=play_seconds, push_demos=push_demos,
+                            test_demos=test_demos, image_size=image_size, batch_size=batch_size,
+                            pretrain_steps=pretrain_steps, bc_steps=bc_steps, workers=workers, seed=seed,
+                            overwrite=overwrite)
+        with _train_progress(False) as progress:
+            bar = progress.add_task("demo", total=None, loss=float("nan"), speed=0.0)
+
+            def stage(name: str) -> None:
+                progress.update(bar, description=name, completed=0, total=None, loss=float("nan"), speed=0.0)
+
+            def step(info) -> None:
+                progress.update(bar, completed=info.step, total=info.steps, loss=info.loss, speed=info.images_per_s)
+
+            result = run_demo(config, on_stage=stage, on_step=step)
+    except (ValueError, OSError, RuntimeError) as err:
+        fail(str(err))
+    table = Table(title="held-out push MSE, unseen room (lower is better)")
+    table.add_column("task")
+    for m in config.methods:
+        table.add_column(m, justify="right")
+    for task, row in result.table.items():
+        table.add_row(task, *(f"{row[m]:.4f}" for m in config.methods))
+    console.print(table)
+    console.print(f"{sum(result.stage_seconds.values()):.0f} s; report: {escape(result.report)}", soft_wrap=True)
+
+
+def _train_progress(quiet: bool) -> Progress:
+    return Progress(TextColumn("[bold]{task.description}"), BarColumn(), MofNCompleteColumn(),
+                    TextColumn("loss {task.fields[loss]:.4f}"), TextColumn("{task.fields[speed]:,.0f} img/s"),
+                    TimeElapsedColumn(), TimeRemainingColumn(), console=console, disable=quiet)
 
 
 class RateColumn(ProgressColumn):

@@ -54,3 +54,11 @@ def synth_catalog(tmp_path_factory) -> Path:
     synth(SynthConfig(out=tmp / "videos", recordings=4, seconds=4, fps=10, env=("kitchen", "office", "lab", "garage")))
     ingest(IngestConfig(videos=tmp / "videos", out=tmp / "catalog", fps=10, size=96, workers=1))
     return tmp / "catalog"
+
+
+@pytest.fixture(scope="session")
+def play_shards(synth_catalog, tmp_path_factory) -> Path:
+    """4 recordings x 40 frames at 96 px: 3 in train over several shards, 1 in val."""
+    from tests.helpers import build_shards
+
+    return build_shards(synth_catalog, tmp_path_factory.mktemp("train_shards") / "shards", val=0.25)

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import numpy as np
 
 from playful.geometry import pose_from_tq
@@ -11,3 +13,16 @@ def read_tum(path) -> tuple[np.ndarray, np.ndarray]:
     """(times, T_wc) of a TUM file, read independently of the ingest readers under test."""
     rows = np.loadtxt(path, comments="#")
     return rows[:, 0], pose_from_tq(rows[:, 1:4], rows[:, 4:8])
+
+
+def build_shards(catalog: Path, out: Path, *, shard_size: int = 400_000, **options) -> Path:
+    """Shards of ``catalog`` in ``out``, cut small so a split spans several tars (ranks and workers need that)."""
+    from playful.shards.build import read_recordings, write_shard_set
+    from playful.shards.config import ShardConfig
+    from playful.shards.manifest import describe_catalog
+
+    config = ShardConfig(catalog=catalog, out=out, **options)
+    out.mkdir(parents=True)
+    rows = read_recordings(catalog)
+    write_shard_set(config, out, rows, describe_catalog(catalog, rows), shard_size=shard_size)
+    return out

@@ -11,14 +11,12 @@ from playful.cli import app
 runner = CliRunner()
 
 
-def test_help_lists_only_working_commands():
+def test_help_lists_every_command():
     result = runner.invoke(app, ["--help"])
     assert result.exit_code == 0
     commands = result.output.split("Commands")[1]
-    for working in ("synth", "ingest", "shard", "verify", "inspect"):
+    for working in ("demo", "synth", "ingest", "shard", "verify", "inspect", "train", "eval"):
         assert working in commands
-    for later in ("train", "eval", "demo"):
-        assert later not in commands
 
 
 def test_every_option_of_every_command_is_explained():
@@ -112,3 +110,24 @@ def test_shard_verify_inspect_from_the_command_line(synth_catalog, tmp_path):
 def test_inspect_refuses_other_folders(tmp_path):
     result = runner.invoke(app, ["inspect", str(tmp_path)])
     assert result.exit_code == 2 and "neither a catalog" in " ".join(result.output.split())
+
+
+
+def test_train_eval_and_their_errors(play_shards, tmp_path):
+    run = tmp_path / "bc"
+    args = ["train", str(play_shards), "--objective", "bc", "--out", str(run), "--steps", "2", "--batch-size", "8",
+            "--image-size", "64", "--workers", "0"]
+    result = runner.invoke(app, args)
+    assert result.exit_code == 0, result.output
+    assert "bc: 2 steps" in result.output and (run / "policy.pt").exists()
+    again = runner.invoke(app, args)
+    assert again.exit_code == 2 and "already holds a run" in again.output
+    ev = runner.invoke(app, ["eval", str(run), str(play_shards), "--split", "val", "--json"])
+    assert ev.exit_code == 0, ev.output
+    assert json.loads(ev.output)["samples"] == 39
+    table = runner.invoke(app, ["eval", str(run), str(play_shards), "--split", "val"], env={"COLUMNS": "200"})
+    assert table.exit_code == 0 and "all" in table.output and "MSE" in table.output
+    bad = runner.invoke(app, ["train", str(play_shards), "--objective", "simclr"])
+    assert bad.exit_code == 2 and "unknown objective 'simclr'" in bad.output
+    missing = runner.invoke(app, ["eval", str(tmp_path / "nothing"), str(play_shards)])
+    assert missing.exit_code == 2 and "policy.pt" in missing.output

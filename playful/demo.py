@@ -1,0 +1,186 @@
+"""``play demo``: the whole path on the synthetic world, sized for a 2-core laptop in under 10 minutes.
+
+    synth (play in 6 rooms, push demos in 4 of them, push demos in an unseen room)
+      -> ingest -> shard -> temporal-BYOL pretraining on play
+      -> BC from scratch and BC from the play encoder on the push demos
+      -> eval on the unseen room -> report.md, arrows.png, curves.png
+
+The numbers are whatever the run gives: the test room is chosen before training and
+nothing is tuned on it. Defaults are far smaller than the paper's (64 px crops, a few
+hundred steps) so that the CPU finishes; ``DemoConfig`` scales every one of them.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import shutil
+import time
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Callable
+
+log = logging.getLogger(__name__)
+
+__all__ = ["DemoConfig", "DemoResult", "demo", "METHODS"]
+
+PLAY_ENVS = ("kitchen", "office", "garage", "lounge", "lab", "studio")
+TRAIN_ENVS = ("kitchen", "office", "garage", "lounge")
+TEST_ENV = "workshop"  # in no play recording and no training demonstration
+# Table column -> (pretraining objective or None, BC --init)
+METHODS = {"BC": (None, "scratch"), "PLAY": ("temporal-byol", "pretrain"), "instance-BYOL": ("instance-byol", "pretrain"),
+           "AE": ("ae", "pretrain"), "VAE": ("vae", "pretrain")}
+
+
+@dataclass(frozen=True)
+class DemoConfig:
+    """Options of ``play demo``; the CLI flags have the same names."""
+
+    out: Path = Path("demo")
+    methods: tuple[str, ...] = ("BC", "PLAY")
+    play_recordings: int = 6
+    play_seconds: float = 40.0
+    push_demos: int = 30
+    test_demos: int = 12
+    image_size: int = 64
+    batch_size: int = 32
+    pretrain_steps: int = 300
+    bc_steps: int = 250
+    workers: int = -1
+    seed: int = 0
+    overwrite: bool = False
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "out", Path(self.out))
+        object.__setattr__(self, "methods", tuple(self.methods))
+        bad = [m for m in self.methods if m not in METHODS]
+        if bad or "BC" not in self.methods:
+            raise ValueError(f"--methods {','.join(self.methods)!r}: choose from {', '.join(METHODS)}, BC included")
+        for name in ("play_recordings", "push_demos", "test_demos", "pretrain_steps", "bc_steps"):
+            if getattr(self, name) < 1:
+                raise ValueError(f"--{name.replace('_', '-')} must be at least 1, got {getattr(self, name)}")
+
+
+@dataclass
+class DemoResult:
+    out: str
+    table: dict[str, dict[str, float | None]]
+    evals: dict[str, dict]
+    stage_seconds: dict[str, float] = field(default_factory=dict)
+    report: str = ""
+
+
+def demo(config: DemoConfig, on_stage: Callable[[str], None] | None = None,
+         on_step: Callable | None = None) -> DemoResult:
+    """Run every stage into ``config.out``; ``on_stage(name)`` is told as each one starts."""
+    out = _prepare(config)
+    timer = _Stages(on_stage)
+    with timer("synth"):
+        _make_videos(config, out / "videos")
+    with timer("ingest"):
+        _ingest(out)
+    with timer("shard"):
+        _shard(out)
+    runs = _train_all(config, out, timer, on_step)
+    with timer("eval"):
+        evals = _evaluate_all(config, out, runs)
+    table = {"push": {m: evals[m]["mse"] for m in config.methods}}
+    result = DemoResult(str(out), table, evals, timer.seconds)
+    with timer("report"):
+        from playful.demo_report import write_report
+
+        result.report = str(write_report(config, out, runs, result))
+    (out / "demo.json").write_text(json.dumps({**asdict(result), "config": {**asdict(config), "out": str(out)}},
+                                              indent=2, default=str) + "\n")
+    return result
+
+
+def _prepare(config: DemoConfig) -> Path:
+    out = config.out
+    if out.exists() and any(out.iterdir()):
+        if not config.overwrite:
+            raise ValueError(f"{out} is not empty; pass --overwrite to replace it, or another --out")
+        shutil.rmtree(out)
+    out.mkdir(parents=True, exist_ok=True)
+    return out
+
+
+class _Stages:
+    """Times named stages and reports their start."""
+
+    def __init__(self, on_stage):
+        self.on_stage, self.seconds = on_stage, {}
+
+    def __call__(self, name: str):
+        import contextlib
+
+        @contextlib.contextmanager
+        def stage():
+            if self.on_stage:
+                self.on_stage(name)
+            start = time.perf_counter()
+            yield
+            self.seconds[name] = round(self.seconds.get(name, 0.0) + time.perf_counter() - start, 2)
+        return stage()
+
+
+def _make_videos(config: DemoConfig, videos: Path) -> None:
+    from playful.synth import SynthConfig, synth
+
+    synth(SynthConfig(out=videos / "play", kind="play", recordings=config.play_recordings,
+                      seconds=config.play_seconds, env=PLAY_ENVS, seed=config.seed))
+    synth(SynthConfig(out=videos / "push-train", kind="push", recordings=config.push_demos, seconds=8,
+                      env=TRAIN_ENVS, seed=config.seed + 1))
+    synth(SynthConfig(out=videos / "push-test", kind="push", recordings=config.test_demos, seconds=8,
+                      env=(TEST_ENV,), seed=config.seed + 2, first_number=config.push_demos + 1))
+
+
+def _ingest(out: Path) -> None:
+    from playful.ingest import IngestConfig, ingest
+
+    for videos, catalog, task in (("play", "play", "play"), ("push-train", "push", "push"),
+                                  ("push-test", "push", "push")):
+        summary = ingest(IngestConfig(videos=out / "videos" / videos, out=out / "catalog" / catalog, fps=10,
+                                      size=96, task=task))
+        if summary.failed:
+            raise RuntimeError(f"ingest of {out / 'videos' / videos} failed: {summary.failed[0]['error']}")
+
+
+def _shard(out: Path) -> None:
+    from playful.shards import ShardConfig, shard
+
+    shard(ShardConfig(catalog=out / "catalog" / "play", out=out / "shards" / "play", val=0.1, task="play"))
+    shard(ShardConfig(catalog=out / "catalog" / "push", out=out / "shards" / "push", val=0.0, task="push",
+                      test_envs=(TEST_ENV,)))
+
+
+def _train_all(config: DemoConfig, out: Path, timer: _Stages, on_step) -> dict[str, dict[str, Path]]:
+    """Per method: its pretraining run (if any) and its BC run."""
+    from playful.train import TrainConfig, train
+
+    common = dict(image_size=config.image_size, batch_size=config.batch_size, workers=config.workers,
+                  seed=config.seed, log_every=5)
+    runs: dict[str, dict[str, Path]] = {}
+    for method in config.methods:
+        objective, init = METHODS[method]
+        runs[method] = {}
+        if objective is not None:
+            with timer(f"pretrain {method}"):
+                pre = out / "runs" / f"{objective}"
+                train(TrainConfig(shards=out / "shards" / "play", objective=objective, out=pre,
+                                  steps=config.pretrain_steps, **common), on_step=on_step)
+            runs[method]["pretrain"] = pre
+        with timer(f"bc {method}"):
+            bc = out / "runs" / f"bc-{method.lower()}"
+            train(TrainConfig(shards=out / "shards" / "push", objective="bc", out=bc, steps=config.bc_steps,
+                              init=str(runs[method]["pretrain"]) if init == "pretrain" else "scratch", **common),
+                  on_step=on_step)
+        runs[method]["bc"] = bc
+    return runs
+
+
+def _evaluate_all(config: DemoConfig, out: Path, runs: dict) -> dict[str, dict]:
+    from playful.train import EvalConfig, evaluate
+
+    return {m: evaluate(EvalConfig(run=runs[m]["bc"], shards=out / "shards" / "push", split="test")).to_json_dict()
+            for m in config.methods}

@@ -1,0 +1,124 @@
+"""``play eval``: a BC policy's held-out action error on one split, the paper's Table 1 metric.
+
+MSE is the mean over samples and the three components of (predicted - true)^2, in
+the action space the policy was trained in (``policy.pt`` keeps it): the stored,
+normalised actions by default, so figures compare across runs on the same shards.
+Cosine and angle are taken over samples whose true action moves (as in training).
+Frames are evaluated on the deterministic centre view, with no augmentation.
+"""
+
+from __future__ import annotations
+
+import logging
+from collections import defaultdict
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+
+import torch
+import torch.nn.functional as F
+import webdataset as wds
+
+from playful.ingest.catalog import write_json_atomic
+from playful.shards import readers
+from playful.train.augment import center_view
+from playful.train.checkpoint import load_model_state, load_policy
+from playful.train.config import EvalConfig
+from playful.train.device import pick_device
+from playful.train.objectives import STILL, BehaviourCloning
+
+log = logging.getLogger(__name__)
+
+__all__ = ["EvalResult", "evaluate", "load_policy_model", "predict_samples"]
+
+
+@dataclass
+class Tally:
+    """Running sums for one group of samples."""
+
+    samples: int = 0
+    squared_error: float = 0.0
+    moving: int = 0
+    cosine: float = 0.0
+    angle: float = 0.0
+
+    def add(self, pred: torch.Tensor, true: torch.Tensor) -> None:
+        self.samples += len(true)
+        self.squared_error += float((pred - true).square().sum())
+        moving = true.norm(dim=-1) > STILL
+        cos = F.cosine_similarity(pred[moving], true[moving], dim=-1).clamp(-1, 1)
+        self.moving += int(moving.sum())
+        self.cosine += float(cos.sum())
+        self.angle += float(torch.rad2deg(torch.arccos(cos)).sum())
+
+    def summary(self) -> dict:
+        n, m = max(self.samples, 1), max(self.moving, 1)
+        return {"samples": self.samples, "moving_samples": self.moving, "mse": self.squared_error / (3 * n),
+                "cosine": self.cosine / m if self.moving else None,
+                "angle_deg": self.angle / m if self.moving else None}
+
+
+@dataclass(frozen=True)
+class EvalResult:
+    run: str
+    shards: str
+    split: str
+    action_space: str
+    samples: int
+    moving_samples: int
+    mse: float
+    cosine: float | None  # None: no true action moves
+    angle_deg: float | None
+    recordings: list[dict] = field(default_factory=list)
+
+    def to_json_dict(self) -> dict:
+        return asdict(self)
+
+
+def load_policy_model(path: Path) -> tuple[BehaviourCloning, dict]:
+    """The BC module of a run directory or policy.pt, in eval mode on the CPU."""
+    state = load_policy(path)
+    model = BehaviourCloning()
+    load_model_state(model, state["state_dict"], Path(path))
+    return model.eval(), state
+
+
+@torch.no_grad()
+def evaluate(config: EvalConfig) -> EvalResult:
+    """Predict every valid action of ``config.split`` and tally errors overall and per recording."""
+    model, state = load_policy_model(config.run)
+    device = pick_device(config.device)
+    model.to(device)
+    urls = readers.shard_urls(config.shards, config.split)
+    reader = readers.actions(urls, shuffle=0, meta=True).compose(
+        wds.batched(config.batch_size, collation_fn=readers.collate, partial=True))
+    overall, per_recording, envs = Tally(), defaultdict(Tally), {}
+    for batch in reader:
+        x = center_view(batch["image"].to(device), int(state["image_size"]))
+        pred = model.policy(x).float().cpu()
+        true = model.targets(batch["action"]).cpu()
+        overall.add(pred, true)
+        for i, meta in enumerate(batch["meta"]):
+            per_recording[meta["recording_name"]].add(pred[i:i + 1], true[i:i + 1])
+            envs[meta["recording_name"]] = meta["env"]
+    if overall.samples == 0:
+        raise ValueError(f"{config.shards}: split {config.split!r} has no sample with a valid action")
+    rows = [{"recording": name, "env": envs[name], **t.summary()} for name, t in sorted(per_recording.items())]
+    result = EvalResult(str(config.run), str(config.shards), config.split, state.get("action_space", "stored"),
+                        **overall.summary(), recordings=rows)
+    run_dir = config.run if config.run.is_dir() else config.run.parent
+    write_json_atomic(run_dir / f"eval-{config.split}.json", result.to_json_dict())
+    return result
+
+
+@torch.no_grad()
+def predict_samples(run: Path, shards: Path, split: str, *, limit: int) -> dict:
+    """The first ``limit`` valid-action samples of ``split`` in shard order, for figures:
+    {"keys", "images" (N, 3, H, W) uint8, "predicted" (N, 3), "true" (N, 3)} in the policy's action space."""
+    model, state = load_policy_model(run)
+    reader = readers.actions(readers.shard_urls(shards, split), shuffle=0)
+    samples = [s for _, s in zip(range(limit), reader)]
+    if not samples:
+        raise ValueError(f"{shards}: split {split!r} has no sample with a valid action")
+    batch = readers.collate(samples)
+    pred = model.policy(center_view(batch["image"], int(state["image_size"]))).float()
+    return {"keys": batch["key"], "images": batch["image"], "predicted": pred, "true": model.targets(batch["action"])}

@@ -1,0 +1,54 @@
+"""DDP on the CPU: two gloo processes launched as torchrun would, reading disjoint shards, ending equal."""
+
+from __future__ import annotations
+
+import json
+import os
+import socket
+from pathlib import Path
+
+import torch
+import torch.multiprocessing as mp
+
+from playful.train import TrainConfig
+
+
+def _free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def _rank_main(rank: int, world: int, port: int, shards: str, out: str, report: str) -> None:
+    os.environ.update(RANK=str(rank), LOCAL_RANK=str(rank), WORLD_SIZE=str(world), MASTER_ADDR="127.0.0.1",
+                      MASTER_PORT=str(port))
+    torch.set_num_threads(1)
+    from playful.train import train
+
+    keys: list[str] = []
+
+    def record(info):
+        keys.extend(info.batch["key"])
+        if info.step == info.steps:
+            torch.save(info.model.state_dict(), Path(report) / f"weights-{rank}.pt")
+
+    config = TrainConfig(shards=shards, out=out, objective="temporal-byol", steps=3, batch_size=8, image_size=64,
+                         workers=0, shuffle=20, log_every=1)
+    train(config, on_step=record)
+    (Path(report) / f"keys-{rank}.json").write_text(json.dumps(keys))
+
+
+def test_two_ranks_read_disjoint_shards_and_end_with_identical_weights(play_shards, tmp_path):
+    manifest = json.loads((play_shards / "manifest.json").read_text())
+    assert sum(s["split"] == "train" for s in manifest["shards"]) >= 2  # one shard per rank at least
+    port = _free_port()
+    mp.start_processes(_rank_main, args=(2, port, str(play_shards), str(tmp_path / "run"), str(tmp_path)), nprocs=2,
+                       join=True, start_method="spawn")
+    keys = [set(json.loads((tmp_path / f"keys-{r}.json").read_text())) for r in range(2)]
+    assert len(keys[0]) == len(keys[1]) == 24  # 3 steps x 8 pairs each, no repeats within a rank
+    assert not keys[0] & keys[1]
+    a, b = (torch.load(tmp_path / f"weights-{r}.pt", weights_only=True) for r in range(2))
+    assert a.keys() == b.keys() and all(torch.equal(a[k], b[k]) for k in a)
+    rows = [json.loads(line) for line in (tmp_path / "run" / "metrics.jsonl").read_text().splitlines()]
+    assert [r["step"] for r in rows] == [1, 2, 3]  # rank 0 alone writes the run
+    assert (tmp_path / "run" / "encoder.pt").exists()

@@ -1,0 +1,59 @@
+"""play eval: the reported MSE equals one computed by hand from the shards, per recording too."""
+
+from __future__ import annotations
+
+import json
+
+import pytest
+import torch
+import webdataset as wds
+
+from playful.train import EvalConfig, TrainConfig, evaluate, train
+from playful.train.augment import center_view
+from playful.train.evaluation import load_policy_model
+
+
+@pytest.fixture(scope="module")
+def bc_run(play_shards, tmp_path_factory):
+    out = tmp_path_factory.mktemp("eval") / "bc"
+    train(TrainConfig(shards=play_shards, out=out, objective="bc", steps=3, batch_size=8, image_size=64, workers=0))
+    return out
+
+
+def reference_errors(run, shards, split):
+    """(recording, squared error (3,)) per valid-action sample, read with plain webdataset."""
+    model, _ = load_policy_model(run)
+    manifest = json.loads((shards / "manifest.json").read_text())
+    urls = [str(shards / s["name"]) for s in manifest["shards"] if s["split"] == split]
+    out = []
+    for sample in wds.WebDataset(urls, shardshuffle=False).decode("rgb8"):
+        meta = sample["json"]
+        if meta["is_context"] or not meta["action_valid"]:
+            continue
+        image = torch.from_numpy(sample["jpg"].copy()).permute(2, 0, 1)[None]
+        with torch.no_grad():
+            pred = model.policy(center_view(image, 64))[0]
+        out.append((meta["recording_name"], (pred - torch.tensor(meta["action"])).square()))
+    return out
+
+
+def test_eval_mse_matches_a_hand_computation(bc_run, play_shards):
+    result = evaluate(EvalConfig(run=bc_run, shards=play_shards, split="val"))
+    errors = reference_errors(bc_run, play_shards, "val")
+    assert result.samples == len(errors) == 39  # 40 frames in the val recording; the last has no action
+    expected = torch.stack([e for _, e in errors]).mean().item()
+    assert result.mse == pytest.approx(expected, rel=2e-2)  # JPEG decoders (OpenCV vs PIL) differ slightly
+    assert sum(r["samples"] for r in result.recordings) == result.samples
+    assert [r["recording"] for r in result.recordings] == sorted({name for name, _ in errors})
+    assert -1 <= result.cosine <= 1 and 0 <= result.angle_deg <= 180
+    saved = json.loads((bc_run / "eval-val.json").read_text())
+    assert saved["mse"] == result.mse and saved["split"] == "val"
+
+
+def test_eval_errors_name_the_problem(bc_run, play_shards, tmp_path):
+    with pytest.raises(ValueError, match=r"policy\.pt: no such file"):
+        evaluate(EvalConfig(run=tmp_path, shards=play_shards))
+    with pytest.raises(ValueError, match="no 'test' shards"):
+        evaluate(EvalConfig(run=bc_run, shards=play_shards, split="test"))
+    with pytest.raises(ValueError, match="--split 'dev' is not valid"):
+        EvalConfig(run=bc_run, split="dev")
