@@ -305,15 +305,15 @@ def _num(v, digits: int = 3) -> str:
 @app.command()
 def demo(
     out: Path = typer.Option(Path("demo"), help="Folder for everything the demo makes (videos, catalogs, shards, runs, report)."),
-    methods: str = typer.Option("BC,PLAY", help="Table columns, comma-separated: BC, PLAY, instance-BYOL, AE, VAE."),
+    methods: str = typer.Option("BC,PLAY,instance-BYOL", help="Table columns, comma-separated: BC, PLAY, instance-BYOL, AE, VAE."),
     play_recordings: int = typer.Option(6, help="Synthetic play recordings (6 rooms)."),
     play_seconds: float = typer.Option(40.0, help="Length of each play recording in seconds (10 fps)."),
     push_demos: int = typer.Option(30, help="Push demonstrations in the 4 training rooms."),
     test_demos: int = typer.Option(12, help="Push demonstrations in the unseen test room."),
     image_size: int = typer.Option(64, help="Training crop size in pixels."),
     batch_size: int = typer.Option(32, help="Batch size of pretraining and BC."),
-    pretrain_steps: int = typer.Option(300, help="Pretraining steps per pretrained method."),
-    bc_steps: int = typer.Option(250, help="BC steps per method."),
+    pretrain_steps: int = typer.Option(500, help="Pretraining steps per pretrained method."),
+    bc_steps: int = typer.Option(400, help="BC steps per method."),
     workers: int = typer.Option(-1, help="DataLoader workers; -1: min(4, cores - 1)."),
     seed: int = typer.Option(0, help="Seed of the world, the splits and training."),
     overwrite: bool = typer.Option(False, help="Empty OUT first if it holds anything."),

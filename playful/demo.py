@@ -37,15 +37,15 @@ class DemoConfig:
     """Options of ``play demo``; the CLI flags have the same names."""
 
     out: Path = Path("demo")
-    methods: tuple[str, ...] = ("BC", "PLAY")
+    methods: tuple[str, ...] = ("BC", "PLAY", "instance-BYOL")
     play_recordings: int = 6
     play_seconds: float = 40.0
     push_demos: int = 30
     test_demos: int = 12
     image_size: int = 64
     batch_size: int = 32
-    pretrain_steps: int = 300
-    bc_steps: int = 250
+    pretrain_steps: int = 500
+    bc_steps: int = 400
     workers: int = -1
     seed: int = 0
     overwrite: bool = False
@@ -171,7 +171,7 @@ def _train_all(config: DemoConfig, out: Path, timer: _Stages, on_step) -> dict[s
                                   steps=config.pretrain_steps, **common), on_step=on_step)
             runs[method]["pretrain"] = pre
         with timer(f"bc {method}"):
-            bc = out / "runs" / f"bc-{method.lower()}"
+            bc = out / "runs" / ("bc-scratch" if objective is None else f"bc-from-{objective}")
             train(TrainConfig(shards=out / "shards" / "push", objective="bc", out=bc, steps=config.bc_steps,
                               init=str(runs[method]["pretrain"]) if init == "pretrain" else "scratch", **common),
                   on_step=on_step)

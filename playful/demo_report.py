@@ -55,6 +55,7 @@ def _markdown(config, result, methods: list[str]) -> str:
              f"training demonstration ({_test_env()}), in the shards' normalised action space (lower is better). "
              "The shape of the paper's Table 1; the numbers are this run's, untuned.", "",
              results_table(result.table, methods=methods), "",
+             f"For scale: always predicting the mean training action scores {_mean_action_mse(config.out):.4f}.", "",
              "| method | test samples | MSE | mean cosine | mean angle error (deg) |", "| --- | ---: | ---: | ---: | ---: |"]
     for m in methods:
         e = ev[m]
@@ -74,6 +75,18 @@ def _markdown(config, result, methods: list[str]) -> str:
               "![predicted (red) and true (green) actions on test frames](arrows.png)", "",
               "![learning curves](curves.png)", ""]
     return "\n".join(lines)
+
+
+def _mean_action_mse(out: Path) -> float:
+    """Test MSE of a constant prediction, the train split's mean action (from index.parquet)."""
+    import pyarrow.parquet as pq
+
+    rows = pq.read_table(Path(out) / "shards" / "push" / "index.parquet",
+                         columns=["split", "action", "action_valid", "is_context"]).to_pylist()
+    home = [r for r in rows if r["action_valid"] and not r["is_context"]]
+    train = np.array([r["action"] for r in home if r["split"] == "train"], dtype=np.float64)
+    test = np.array([r["action"] for r in home if r["split"] == "test"], dtype=np.float64)
+    return float(np.square(test - train.mean(axis=0)).mean())
 
 
 def _f(v, digits: int = 3) -> str:

@@ -1,0 +1,45 @@
+"""play demo end to end, at a tiny size: every stage runs and the report, table and figures are written."""
+
+from __future__ import annotations
+
+import json
+
+import cv2
+import pytest
+
+from playful.demo import DemoConfig, demo
+
+TINY = dict(play_recordings=2, play_seconds=6, push_demos=3, test_demos=2, pretrain_steps=3, bc_steps=3,
+            batch_size=8, workers=0)
+
+
+def test_tiny_demo_writes_report_table_and_figures(tmp_path):
+    stages = []
+    result = demo(DemoConfig(out=tmp_path / "demo", **TINY), on_stage=stages.append)
+    out = tmp_path / "demo"
+    assert stages == ["synth", "ingest", "shard", "bc BC", "pretrain PLAY", "bc PLAY", "eval", "report"]
+    assert set(result.table["push"]) == {"BC", "PLAY"}
+    assert all(v >= 0 for v in result.table["push"].values())
+    evals = {m: json.loads((out / "runs" / run / "eval-test.json").read_text())
+             for m, run in (("BC", "bc-scratch"), ("PLAY", "bc-from-temporal-byol"))}
+    assert {m: e["mse"] for m, e in evals.items()} == result.table["push"]
+    assert all(e["split"] == "test" and {r["env"] for r in e["recordings"]} == {"workshop"} for e in evals.values())
+    report = (out / "report.md").read_text()
+    assert "| task | BC | PLAY |" in report and f"{result.table['push']['BC']:.3f}" in report
+    arrows, curves = cv2.imread(str(out / "arrows.png")), cv2.imread(str(out / "curves.png"))
+    assert arrows is not None and arrows.shape[1] == 4 * 192  # 4 tiles a row
+    assert curves is not None and curves.shape[0] == 2 * 500  # BC curves above, pretraining below
+    summary = json.loads((out / "demo.json").read_text())
+    assert summary["table"] == result.table and set(summary["stage_seconds"]) >= {"synth", "eval"}
+    push = json.loads((out / "shards" / "push" / "manifest.json").read_text())["splits"]
+    assert push["test"]["envs"] == {"workshop": 2} and "workshop" not in push["train"]["envs"]
+
+
+def test_demo_refuses_a_full_folder_and_bad_methods(tmp_path):
+    (tmp_path / "demo").mkdir()
+    (tmp_path / "demo" / "keep.txt").write_text("mine")
+    with pytest.raises(ValueError, match="is not empty; pass --overwrite"):
+        demo(DemoConfig(out=tmp_path / "demo", **TINY))
+    assert (tmp_path / "demo" / "keep.txt").read_text() == "mine"
+    with pytest.raises(ValueError, match="choose from BC, PLAY, instance-BYOL, AE, VAE"):
+        DemoConfig(methods=("BC", "SimCLR"))
