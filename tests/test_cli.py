@@ -117,17 +117,18 @@ def test_train_eval_and_their_errors(play_shards, tmp_path):
     run = tmp_path / "bc"
     args = ["train", str(play_shards), "--objective", "bc", "--out", str(run), "--steps", "2", "--batch-size", "8",
             "--image-size", "64", "--workers", "0"]
-    result = runner.invoke(app, args)
+    wide = {"COLUMNS": "300"}
+    result = runner.invoke(app, args, env=wide)
     assert result.exit_code == 0, result.output
     assert "bc: 2 steps" in result.output and (run / "policy.pt").exists()
-    again = runner.invoke(app, args)
+    again = runner.invoke(app, args, env=wide)
     assert again.exit_code == 2 and "already holds a run" in again.output
     ev = runner.invoke(app, ["eval", str(run), str(play_shards), "--split", "val", "--json"])
     assert ev.exit_code == 0, ev.output
     assert json.loads(ev.output)["samples"] == 39
     table = runner.invoke(app, ["eval", str(run), str(play_shards), "--split", "val"], env={"COLUMNS": "200"})
     assert table.exit_code == 0 and "all" in table.output and "MSE" in table.output
-    bad = runner.invoke(app, ["train", str(play_shards), "--objective", "simclr"])
+    bad = runner.invoke(app, ["train", str(play_shards), "--objective", "simclr"], env=wide)
     assert bad.exit_code == 2 and "unknown objective 'simclr'" in bad.output
-    missing = runner.invoke(app, ["eval", str(tmp_path / "nothing"), str(play_shards)])
+    missing = runner.invoke(app, ["eval", str(tmp_path / "nothing"), str(play_shards)], env=wide)
     assert missing.exit_code == 2 and "policy.pt" in missing.output

@@ -9,7 +9,7 @@ import pytest
 
 from playful.demo import DemoConfig, demo
 
-TINY = dict(play_recordings=2, play_seconds=6, push_demos=3, test_demos=2, pretrain_steps=3, bc_steps=3,
+TINY = dict(methods=("BC", "PLAY"), play_recordings=2, play_seconds=6, push_demos=3, test_demos=2, pretrain_steps=3, bc_steps=3,
             batch_size=8, workers=0)
 
 
