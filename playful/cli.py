@@ -93,8 +93,10 @@ def ingest(
     out: Path = typer.Option(Path("catalog"), help="Catalog folder to write (see FORMAT.md)."),
     fps: float = typer.Option(5.0, help="Kept frames per second of video: the first frame at or after each 1/fps step."),
     size: int = typer.Option(256, help="Short side of the stored JPEGs in pixels; aspect kept, never upscaled."),
-    poses: str = typer.Option("auto", help="Pose source: auto (sidecar if present, else none), sidecar, vo (not available yet), none."),
-    action_norm: str = typer.Option("run-max", help="Action normalisation: run-max (divide each recording by its largest step), unit (directions), none."),
+    poses: str = typer.Option("auto", help="Pose source: auto (sidecar if present, else vo), sidecar, vo (visual odometry from the video, IMU-aided when the gpmd track has CORI/GYRO), none."),
+    calib: Path = typer.Option(None, help="Camera calibration JSON for vo: OpenCV pinhole/fisheye or a gyroflow lens profile. Default: <stem>.intrinsics.json next to the video, else an approximate GoPro Wide lens (with a warning)."),
+    mask: str = typer.Option("0.25,0.6,0.75,1", help="Region vo ignores (the reacher-grabber), as fractions x0,y0,x1,y1 of the frame; 'none' to track everywhere."),
+    action_norm: str = typer.Option("run-max", help="Action normalisation: run-max (divide each recording by a robust maximum step: the 98th percentile), unit (directions), none."),
     task: str = typer.Option("play", help="Task tag of these recordings, e.g. play, push, stack."),
     env: str = typer.Option(None, help="Environment tag. Default: each recording's parent folder name."),
     workers: int = typer.Option(0, help="Worker processes; 0 means one per CPU core."),
@@ -109,7 +111,7 @@ def ingest(
     try:
         config = IngestConfig(videos=videos, out=out, fps=fps, size=size, poses=poses, action_norm=action_norm,
                               task=task, env=env, workers=workers, decode_threads=decode_threads,
-                              overwrite=overwrite)
+                              overwrite=overwrite, calib=calib, mask=mask)
         plan = plan_ingest(config)
     except ValueError as err:
         fail(str(err))
@@ -243,9 +245,12 @@ def train(
     quiet: bool = typer.Option(False, "--quiet", "-q", help="No progress or summary."),
 ) -> None:
     """Pretrain an encoder (temporal BYOL by default) or train a BC policy on shards; writes a run folder."""
+    import os
+
     from playful.train import TrainConfig
     from playful.train.loop import train as run_train
 
+    quiet = quiet or int(os.environ.get("RANK", "0")) > 0  # under torchrun, rank 0 alone reports
     try:
         config = TrainConfig(shards=shards, objective=objective, out=out, steps=steps, batch_size=batch_size, lr=lr,
                              weight_decay=weight_decay, warmup_steps=warmup_steps, image_size=image_size,

@@ -46,9 +46,9 @@ class StepInfo:
 
     step: int
     steps: int
-    loss: float
+    loss: float  # at the last logged step (``log_every``)
     lr: float
-    images_per_s: float
+    images_per_s: float  # over the last logging interval, all ranks
     batch: dict = field(repr=False)  # this step's batch on the device
     model: nn.Module = field(repr=False)  # the unwrapped model (not DDP), after the optimizer step
 
@@ -117,8 +117,8 @@ def train(config: TrainConfig, *, on_step: Callable[[StepInfo], None] | None = N
     forward = rt.wrap(model)
     views = partial(augment, size=config.image_size, config=AugmentConfig())
     stream = batches(config, objective.view, shards, state, pin_memory=rt.device.type == "cuda")
-    start = tick = time.perf_counter()
-    loss_value = math.nan
+    start = logged_at = time.perf_counter()
+    loss_value, speed, logged_step = math.nan, 0.0, step
     while step < config.steps:
         batch = rt.to_device(next(stream))
         lr = lr_at(step, config)
@@ -136,16 +136,17 @@ def train(config: TrainConfig, *, on_step: Callable[[StepInfo], None] | None = N
         if step == config.steps:
             rt.sync_buffers(model)  # BN statistics are per rank; end with rank 0's everywhere
 
-        loss_value = float(loss.detach())  # syncs with the device once per step; cheap next to the step
-        if not math.isfinite(loss_value):
-            raise FloatingPointError(f"{config.out}: loss became {loss_value} at step {step}; lower --lr")
-        now = time.perf_counter()
-        speed = config.batch_size * rt.world / max(now - tick, 1e-9)
-        tick = now
-        if rt.is_main and (step % config.log_every == 0 or step == config.steps):
-            write_metrics(config.out, [{"step": step, "loss": loss_value, "lr": lr, "images_per_s": round(speed, 1),
-                                        "seconds": round(now - start, 3),
-                                        **{k: float(v) for k, v in metrics.items()}}])
+        if step % config.log_every == 0 or step == config.steps:
+            # Only here is the loss copied to the host: a sync every step would stall a GPU's queue.
+            loss_value, now = float(loss.detach()), time.perf_counter()
+            if not math.isfinite(loss_value):
+                raise FloatingPointError(f"{config.out}: loss became {loss_value} at step {step}; lower --lr")
+            speed = (step - logged_step) * config.batch_size * rt.world / max(now - logged_at, 1e-9)
+            logged_at, logged_step = now, step
+            if rt.is_main:
+                write_metrics(config.out, [{"step": step, "loss": loss_value, "lr": lr,
+                                            "images_per_s": round(speed, 1), "seconds": round(now - start, 3),
+                                            **{k: float(v) for k, v in metrics.items()}}])
         if rt.is_main and (step % config.checkpoint_every == 0 or step == config.steps):
             save_checkpoint(config, model, optimizer, step, state, init)
         if on_step is not None:
