@@ -24,7 +24,7 @@ from playful.train.augment import center_view
 from playful.train.checkpoint import load_model_state, load_policy
 from playful.train.config import EvalConfig
 from playful.train.device import pick_device
-from playful.train.objectives import STILL, BehaviourCloning
+from playful.train.objectives import STILL, BehaviourCloning, channels_last
 
 log = logging.getLogger(__name__)
 
@@ -94,7 +94,7 @@ def evaluate(config: EvalConfig) -> EvalResult:
     overall, per_recording, envs = Tally(), defaultdict(Tally), {}
     for batch in reader:
         x = center_view(batch["image"].to(device), int(state["image_size"]))
-        pred = model.policy(x).float().cpu()
+        pred = model.policy(channels_last(x)).float().cpu()
         true = model.targets(batch["action"]).cpu()
         overall.add(pred, true)
         for i, meta in enumerate(batch["meta"]):

@@ -43,6 +43,11 @@ RECON = 64  # side of the AE/VAE reconstruction target
 STILL = 1e-3  # a true BC action shorter than this (normalised units) has no direction
 
 
+def channels_last(x: torch.Tensor) -> torch.Tensor:
+    """Network input in NHWC strides: CPU max-pooling is ~8x faster there, and GPU convs prefer it."""
+    return x.contiguous(memory_format=torch.channels_last)
+
+
 def mlp(dim_in: int, hidden: int, dim_out: int) -> nn.Sequential:
     return nn.Sequential(nn.Linear(dim_in, hidden), nn.BatchNorm1d(hidden), nn.ReLU(inplace=True),
                          nn.Linear(hidden, dim_out))
@@ -73,7 +78,7 @@ class BYOL(nn.Module):
     def forward(self, batch: dict, augment: Augment) -> tuple[torch.Tensor, dict]:
         other = batch["partner_image"] if self.temporal else batch["image"]
         (v1, _), (v2, _) = augment(batch["image"]), augment(other)  # frame t, and t + offset (or t again)
-        views = torch.cat([v1, v2])  # one pass per network for both views: (2B, 3, S, S)
+        views = channels_last(torch.cat([v1, v2]))  # one pass per network for both views: (2B, 3, S, S)
         p1, p2 = self.predictor(self.projector(self.encoder(views))).chunk(2)
         with torch.no_grad():
             z1, z2 = self.target_projector(self.target_encoder(views)).chunk(2)
@@ -105,6 +110,7 @@ class AutoEncoder(nn.Module):
 
     def forward(self, batch: dict, augment: Augment) -> tuple[torch.Tensor, dict]:
         x, _ = augment(batch["image"])
+        x = channels_last(x)
         target = F.interpolate(x, size=(RECON, RECON), mode="area")  # (B, 3, 64, 64), normalised like x
         h = self.to_latent(self.encoder(x))
         kl = h.new_zeros(())
@@ -141,7 +147,7 @@ class BehaviourCloning(nn.Module):
     def forward(self, batch: dict, augment: Augment) -> tuple[torch.Tensor, dict]:
         x, content_map = augment(batch["image"])
         target = self.targets(batch["action"], content_map)
-        pred = self.policy(x).float()
+        pred = self.policy(channels_last(x)).float()
         mse = F.mse_loss(pred, target)
         moving = target.norm(dim=-1) > STILL
         cos = F.cosine_similarity(pred[moving], target[moving], dim=-1)
