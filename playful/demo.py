@@ -12,6 +12,7 @@ hundred steps) so that the CPU finishes; ``DemoConfig`` scales every one of them
 
 from __future__ import annotations
 
+import contextlib
 import json
 import logging
 import shutil
@@ -111,17 +112,13 @@ class _Stages:
     def __init__(self, on_stage):
         self.on_stage, self.seconds = on_stage, {}
 
+    @contextlib.contextmanager
     def __call__(self, name: str):
-        import contextlib
-
-        @contextlib.contextmanager
-        def stage():
-            if self.on_stage:
-                self.on_stage(name)
-            start = time.perf_counter()
-            yield
-            self.seconds[name] = round(self.seconds.get(name, 0.0) + time.perf_counter() - start, 2)
-        return stage()
+        if self.on_stage:
+            self.on_stage(name)
+        start = time.perf_counter()
+        yield
+        self.seconds[name] = round(self.seconds.get(name, 0.0) + time.perf_counter() - start, 2)
 
 
 def _make_videos(config: DemoConfig, videos: Path) -> None:

@@ -102,11 +102,6 @@ class TrainConfig:
         d["shards"], d["out"] = str(self.shards), str(self.out)
         return d
 
-    @classmethod
-    def from_json_dict(cls, d: dict) -> TrainConfig:
-        known = {k: v for k, v in d.items() if k in cls.__dataclass_fields__}
-        return cls(**known)
-
 
 @dataclass(frozen=True)
 class EvalConfig:

@@ -16,7 +16,6 @@ one that was never stopped.
 
 from __future__ import annotations
 
-import json
 import logging
 import math
 import time
@@ -153,7 +152,7 @@ def train(config: TrainConfig, *, on_step: Callable[[StepInfo], None] | None = N
             on_step(StepInfo(step, config.steps, loss_value, lr, speed, batch, model))
 
     seconds = time.perf_counter() - start
-    weights = save_weights(config, model) if rt.is_main else ""
+    weights = save_weights(config, model, pretraining=objective.pretraining) if rt.is_main else ""
     rt.barrier()
     rt.close()
     done = step - resumed_from
@@ -169,9 +168,9 @@ def save_checkpoint(config: TrainConfig, model: nn.Module, optimizer, step: int,
         "model": model.state_dict(), "optimizer": optimizer.state_dict()})
 
 
-def save_weights(config: TrainConfig, model: nn.Module) -> str:
+def save_weights(config: TrainConfig, model: nn.Module, *, pretraining: bool) -> str:
     """encoder.pt (pretraining: the conv stack BC copies) or policy.pt (BC: the whole policy)."""
-    if isinstance(model, BYOL) or hasattr(model, "encoder"):
+    if pretraining:
         path = config.out / ckpt.ENCODER
         ckpt.save(path, {"objective": config.objective, "layers": config.layers,
                          "state_dict": model.encoder.state_dict()})
@@ -179,5 +178,5 @@ def save_weights(config: TrainConfig, model: nn.Module) -> str:
         path = config.out / ckpt.POLICY
         ckpt.save(path, {"objective": config.objective, "image_size": config.image_size,
                          "action_space": config.action_space, "state_dict": model.state_dict(),
-                         "config": json.loads(json.dumps(config.to_json_dict()))})
+                         "config": config.to_json_dict()})
     return str(path)
