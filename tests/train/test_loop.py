@@ -163,3 +163,30 @@ def test_config_errors_name_the_option():
         TrainConfig(device="tpu")
     assert TrainConfig().steps == 4500 and TrainConfig(objective="bc").steps == 1000
     assert TrainConfig().batch_size == 64 and TrainConfig().image_size == 224 and TrainConfig().layers == 3
+
+
+@pytest.mark.slow
+def test_sigkilled_cli_run_resumes_to_the_uninterrupted_weights(play_shards, tmp_path):
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    def cmd(out, *extra):
+        return [sys.executable, "-m", "playful.cli", "train", str(play_shards), "--objective", "bc", "--out", str(out),
+                "--steps", "80", "--checkpoint-every", "20", "--batch-size", "8", "--image-size", "64",
+                "--workers", "1", "-q", *extra]
+
+    subprocess.run(cmd(tmp_path / "whole"), check=True, timeout=300)
+    proc = subprocess.Popen(cmd(tmp_path / "cut"))
+    deadline = time.monotonic() + 120
+    while not (tmp_path / "cut" / CHECKPOINT).exists() and time.monotonic() < deadline:
+        time.sleep(0.02)
+    proc.send_signal(signal.SIGKILL)
+    proc.wait(timeout=60)
+    cut_at = load_state_file(tmp_path / "cut" / CHECKPOINT, "c")["step"]
+    assert proc.returncode == -signal.SIGKILL and cut_at < 80  # killed part-way, not after the end
+    subprocess.run(cmd(tmp_path / "cut", "--resume"), check=True, timeout=300)
+    a = load_state_file(tmp_path / "whole" / CHECKPOINT, "c")["model"]
+    b = load_state_file(tmp_path / "cut" / CHECKPOINT, "c")["model"]
+    assert all(torch.equal(a[k], b[k]) for k in a)
