@@ -337,7 +337,7 @@ def demo(
             bar = progress.add_task("demo", total=None, loss=float("nan"), speed=0.0)
 
             def stage(name: str) -> None:
-                progress.update(bar, description=name, completed=0, total=None, loss=float("nan"), speed=0.0)
+                progress.reset(bar, description=name, total=None, loss=float("nan"), speed=0.0)
 
             def step(info) -> None:
                 progress.update(bar, completed=info.step, total=info.steps, loss=info.loss, speed=info.images_per_s)

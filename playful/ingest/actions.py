@@ -8,9 +8,14 @@ never pass for a zero motion.
 
 Normalisations (``ACTION_NORMS``, the ``--action-norm`` strings):
 
-* ``run-max``: divide by the recording's largest valid translation norm, so the
-  largest step has norm exactly 1. A recording with no valid step, or none that
-  moves, keeps scale 1 (no division by zero).
+* ``run-max``: divide by a robust maximum of the recording's valid translation
+  norms: the ``RUN_MAX_PERCENTILE`` (98th) percentile of the norms of the steps
+  that move (longer than ``ZERO_STEP``), linearly interpolated. One outlier step
+  (a visual-odometry glitch) then cannot shrink every other action; the few steps
+  above the percentile have norms a little over 1. With fewer than
+  ``1 / (1 - p)`` moving steps this is close to the plain maximum. Monocular VO
+  poses have an unknown scale per recording, which this normalisation removes.
+  A recording with no valid step, or none that moves, keeps scale 1 (no division by zero).
 * ``unit``: each step divided by its own norm (a direction); a step shorter than
   ``ZERO_STEP`` stays the zero vector. ``scale`` is 1 since there is no one divisor.
 * ``none``: the raw translation, scale 1.
@@ -28,8 +33,10 @@ from playful.geometry import relative_actions
 
 log = logging.getLogger(__name__)
 
-__all__ = ["Actions", "ACTION_NORMS", "ZERO_STEP", "compute_actions"]
+__all__ = ["Actions", "ACTION_NORMS", "RUN_MAX_PERCENTILE", "ZERO_STEP", "compute_actions"]
 
+# run-max divides by this percentile of the moving steps' norms: a robust maximum.
+RUN_MAX_PERCENTILE = 98.0
 # Steps shorter than this (metres or SfM units) count as no motion: no direction to normalise.
 ZERO_STEP = 1e-12
 
@@ -40,12 +47,13 @@ class Actions:
     raw_action: np.ndarray  # (M, 3) translation of inv(T_wc[t]) @ T_wc[t+1] in camera t, NaN where not valid
     rot_delta: np.ndarray   # (M, 3) rotation vector of the same relative pose, NaN where not valid
     valid: np.ndarray       # (M,) bool: poses t and t+1 both valid
-    scale: float            # the divisor of the run-max normalisation (1.0 otherwise)
+    scale: float            # the divisor of the run-max normalisation (robust maximum; 1.0 otherwise)
 
 
 def _run_max(raw: np.ndarray, valid: np.ndarray) -> tuple[np.ndarray, float]:
     norms = np.linalg.norm(raw[valid], axis=1)
-    peak = float(norms.max()) if norms.size else 0.0
+    norms = norms[norms > ZERO_STEP]
+    peak = float(np.percentile(norms, RUN_MAX_PERCENTILE)) if norms.size else 0.0
     scale = peak if peak > ZERO_STEP else 1.0
     return raw / scale, scale
 

@@ -59,6 +59,7 @@ FRAME_SCHEMA = pa.schema([
     pa.field("accel_mean", _vec(3)),          # m/s², specific force, OpenCV camera frame
     pa.field("accel_std", _vec(3)),
     pa.field("imu_samples", pa.int32()),
+    pa.field("pose_quality", pa.float32()),   # VO inlier ratio 0..1 of the frame's pose; null otherwise
 ], metadata={b"format": FORMAT.encode(), b"format_version": str(FORMAT_VERSION).encode()})
 
 RECORDING_SCHEMA = pa.schema([

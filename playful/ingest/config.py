@@ -10,6 +10,7 @@ from pathlib import Path
 from playful.ingest.actions import ACTION_NORMS
 from playful.ingest.catalog import FORMAT_VERSION
 from playful.ingest.poses import POSE_SOURCES
+from playful.ingest.vo.mask import DEFAULT_MASK, parse_mask
 
 POSE_CHOICES = tuple(POSE_SOURCES)
 NORM_CHOICES = tuple(ACTION_NORMS)
@@ -37,6 +38,11 @@ class IngestConfig:
     jpeg_quality: int = 90
     skip_nonref: bool = True  # skip decoding B-frames that are never kept (same output)
     decode_threads: int = 0  # per worker; 0: cores / workers
+    calib: Path | None = None  # camera calibration JSON for VO (OpenCV or gyroflow); see calibration.py
+    mask: tuple[float, float, float, float] | str | None = DEFAULT_MASK  # VO grabber mask x0,y0,x1,y1; None: off
+    vo_fps: float = 15.0  # VO tracking rate (capped by the source rate); kept frames are always tracked
+    vo_size: int = 240  # short side of the VO tracking image, pixels
+    vo_imu: bool = True  # VO takes rotations from CORI/GYRO when the video has them
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "videos", Path(self.videos))
@@ -59,6 +65,15 @@ class IngestConfig:
             raise ValueError(f"--decode-threads must be 0 (auto) or positive, got {self.decode_threads}")
         if self.workers < 0:
             raise ValueError(f"--workers must be 0 (auto) or positive, got {self.workers}")
+        object.__setattr__(self, "mask", parse_mask(self.mask))
+        if self.calib is not None:
+            object.__setattr__(self, "calib", Path(self.calib))
+            if not self.calib.is_file():
+                raise ValueError(f"--calib {self.calib}: no such file")
+        if not (0 < self.vo_fps <= 240):
+            raise ValueError(f"--vo-fps must be in (0, 240] frames per second, got {self.vo_fps}")
+        if not (64 <= self.vo_size <= 2160):
+            raise ValueError(f"--vo-size must be 64..2160 pixels (short side), got {self.vo_size}")
 
     def catalog_settings(self) -> dict:
         """What every recording of one catalog must share."""
@@ -67,11 +82,18 @@ class IngestConfig:
 
     def recording_settings(self, env: str, task: str) -> dict:
         """What made one recording's rows; a change re-ingests it."""
-        return self.catalog_settings() | {"poses": self.poses, "env": env, "task": task}
+        settings = self.catalog_settings() | {"poses": self.poses, "env": env, "task": task}
+        if self.poses in ("vo", "auto"):
+            settings["vo"] = {"calib": None if self.calib is None else str(self.calib),
+                              "mask": None if self.mask is None else list(self.mask), "fps": float(self.vo_fps),
+                              "size": self.vo_size, "imu": self.vo_imu}
+        return settings
 
     def to_json_dict(self) -> dict:
         d = asdict(self)
         d["videos"], d["out"] = str(self.videos), str(self.out)
+        d["calib"] = None if self.calib is None else str(self.calib)
+        d["mask"] = None if self.mask is None else list(self.mask)
         return d
 
 

@@ -26,7 +26,7 @@ import logging
 import math
 import numbers
 from collections import deque
-from collections.abc import Iterator, Sequence
+from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -219,8 +219,16 @@ def frame_jpeg(frame, size: int, quality: int = 90) -> tuple[bytes, int, int]:
 
 def kept_frames(paths: Sequence[Path], *, fps: float, size: int, jpeg_quality: int = 90,
                 stats: DecodeStats | None = None, skip_nonref: bool = True,
-                info: VideoInfo | None = None, threads: int = 0) -> Iterator[KeptFrame]:
+                info: VideoInfo | None = None, threads: int = 0,
+                tracker: Callable[[object, float], None] | None = None,
+                track_fps: float | None = None) -> Iterator[KeptFrame]:
     """The kept frames of a recording (its chapters in order), streamed.
+
+    ``tracker(frame, time)``, if given, also sees decoded frames (PyAV frames, not
+    converted) at ``track_fps`` by the same selection rule (None: every decoded
+    frame), and every kept frame, in presentation order and before the kept frame
+    is yielded; visual odometry tracks at this higher rate. Frames it needs are
+    never skipped.
 
     ``threads`` caps the decoder's threads (0: FFmpeg picks, one per core); with
     several worker processes, cores / workers each avoids oversubscription.
@@ -239,24 +247,47 @@ def kept_frames(paths: Sequence[Path], *, fps: float, size: int, jpeg_quality: i
         info = probe(paths)
     if threads < 0:
         raise ValueError(f"threads must be 0 (automatic) or positive, got {threads}")
-    return _kept(info, fps, size, jpeg_quality, stats if stats is not None else DecodeStats(), skip_nonref, threads)
+    if track_fps is not None and not (track_fps > 0 and math.isfinite(track_fps)):
+        raise ValueError(f"track_fps must be a positive number of frames per second or None, got {track_fps}")
+    return _kept(info, fps, size, jpeg_quality, stats if stats is not None else DecodeStats(), skip_nonref, threads,
+                 tracker, track_fps)
 
 
 def _kept(info: VideoInfo, fps: float, size: int, quality: int, stats: DecodeStats,
-          skip_nonref: bool, threads: int) -> Iterator[KeptFrame]:
+          skip_nonref: bool, threads: int, tracker=None, track_fps: float | None = None) -> Iterator[KeptFrame]:
     selector = FrameSelector(fps, info.duration)
+    tracked = FrameSelector(track_fps, info.duration) if tracker is not None and track_fps else None
     planner = SkipPlanner(fps, info.duration) if skip_nonref else None
+    if planner is not None and tracker is not None:
+        planner = _EitherPlanner(planner, SkipPlanner(track_fps, info.duration)) if track_fps else None
     base = kept = 0  # base: frames of the chapters before, in presentation order
     for chapter, (path, offset) in enumerate(zip(info.paths, info.chapter_offsets)):
         reader = _ChapterReader(Path(path), offset, planner, stats, threads)
         for frame, time, slot in reader.frames():
-            if not selector.offer(time):
+            keep = selector.offer(time)
+            if tracker is not None and ((tracked.offer(time) if tracked is not None else True) or keep):
+                tracker(frame, time)
+            if not keep:
                 continue
             jpeg, w, h = frame_jpeg(frame, size, quality)
             stats.kept += 1
             yield KeptFrame(kept, base + slot, chapter, time, int(frame.pts), jpeg, w, h)
             kept += 1
         base += reader.slots
+
+
+class _EitherPlanner:
+    """A frame is needed if either planner needs it (kept frames and tracked frames)."""
+
+    def __init__(self, a: SkipPlanner, b: SkipPlanner):
+        self.a, self.b = a, b
+
+    def see(self, time: float) -> None:
+        self.a.see(time)
+        self.b.see(time)
+
+    def needed(self, time: float) -> bool:
+        return self.a.needed(time) or self.b.needed(time)
 
 
 class _Slots:

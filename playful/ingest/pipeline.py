@@ -16,6 +16,7 @@ from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
 
+import cv2
 import numpy as np
 import pyarrow as pa
 
@@ -28,7 +29,7 @@ from playful.ingest.decode import DecodeStats, KeptFrame, VideoInfo, kept_frames
 from playful.ingest.discover import Recording
 from playful.ingest.frame_telemetry import FrameTelemetry, frame_features, recording_telemetry
 from playful.ingest.gripper import gripper_at
-from playful.ingest.poses import FramePoses, no_poses, poses_for
+from playful.ingest.poses import FramePoses, SidecarPoses, VOPoses, no_poses, poses_for
 
 log = logging.getLogger(__name__)
 Progress = Callable[[int], None]  # called with the number of frames just kept
@@ -83,18 +84,23 @@ def ingest_recording(rec: Recording, config: IngestConfig, progress: Progress | 
         info = probe(rec.paths)
         row.update(info_columns(info))
         poses_source = poses_for(config.poses, rec.paths)  # validates a sidecar before decoding
-        stats = decode_to_spool(rec, info, config, spool, progress)
+        joined = recording_telemetry(rec.paths, info.chapter_offsets) if info.has_gpmd else None
+        feeder = VOFeeder.create(rec, info, config, joined) if isinstance(poses_source, VOPoses) else None
+        stats = decode_to_spool(rec, info, config, spool, progress, feeder)
         row.update(frames_lost=stats.lost)
         if not len(spool):
             raise ValueError(f"{rec.paths[0]}: no frame could be decoded ({'; '.join(stats.errors[:3])})")
         times = np.asarray(spool.time)
-        poses = poses_source.at(times=times, source_indices=np.asarray(spool.source_index)) \
-            if poses_source is not None else no_poses(len(times))
-        if poses_source is not None and not poses.valid.any():
+        if feeder is not None:
+            poses = feeder.poses(times)
+        elif poses_source is not None:
+            poses = poses_source.at(times=times, source_indices=np.asarray(spool.source_index))
+        else:
+            poses = no_poses(len(times))
+        if isinstance(poses_source, SidecarPoses) and not poses.valid.any():
             raise ValueError(f"{poses_source.source.path}: the pose file matches none of the {len(times)} kept "
                              f"frames (video {times[0]:.2f}-{times[-1]:.2f} s); is it for another video?")
         actions = compute_actions(poses.T_wc, poses.valid, norm=config.action_norm)
-        joined = recording_telemetry(rec.paths, info.chapter_offsets) if info.has_gpmd else None
         tele = frame_features(joined, times) if joined is not None else None
         gripper = gripper_at(rec.paths, times)
         write_table(config.out, rec.id, spool, poses, actions, tele, gripper)
@@ -117,15 +123,86 @@ def info_columns(info: VideoInfo) -> dict:
             "codec": info.codec, "bit_depth": info.bit_depth, "rotation": info.rotation, "telemetry": info.has_gpmd}
 
 
+class VOFeeder:
+    """Visual odometry fed with grayscale frames while the recording decodes (``--poses vo``).
+
+    Tracks at ``config.vo_fps`` (every decoded frame when the source is slower) plus
+    every kept frame, at ``config.vo_size`` on the short side, in display orientation
+    (the calibration describes the displayed image). IMU rotations are used unless
+    ``vo_imu`` is off or the video is turned by a quarter turn (its camera axes then
+    differ from the IMU's; a half turn is applied as such).
+    """
+
+    def __init__(self, vo, size: tuple[int, int], track_fps: float | None, label: str):
+        self.vo, self.size, self.track_fps, self.label = vo, size, track_fps, label
+
+    @classmethod
+    def create(cls, rec: Recording, info: VideoInfo, config: IngestConfig, joined) -> "VOFeeder":
+        from playful.ingest.calibration import camera_for
+        from playful.ingest.decode import output_size
+        from playful.ingest.vo import VisualOdometry, VOOptions, image_orientation, imu_rotation_source
+
+        w, h = output_size(info.width, info.height, config.vo_size)
+        camera = camera_for(rec.paths, info.width, info.height, config.calib).scaled(w, h)
+        rot = None
+        if config.vo_imu and joined is not None:
+            image = image_orientation(rec.paths, info.chapter_offsets, joined)  # stabilised video: CORI ⊗ IORI
+            if image is not None:
+                log.info("%s: VO takes the image orientation CORI x IORI (stabilised video)", rec.paths[0])
+            rot = imu_rotation_source(joined, image)
+        turns = (info.rotation // 90) % 4
+        if rot is not None and turns % 2:
+            log.warning("%s: video turned by %d degrees; VO ignores the IMU", rec.paths[0], info.rotation)
+            rot = None
+        elif rot is not None and turns == 2:
+            flip, base = np.diag([-1.0, -1.0, 1.0]), rot
+            rot = lambda t: None if (R := base(t)) is None else flip @ R @ flip  # noqa: E731
+        vo = VisualOdometry(camera, VOOptions(mask=config.mask, track_size=config.vo_size), rot)
+        track_fps = config.vo_fps if config.vo_fps < info.fps * 0.999 else None
+        return cls(vo, (w, h), track_fps, "vo+imu" if rot is not None else "vo")
+
+    def __call__(self, frame, time: float) -> None:
+        from playful.ingest.decode import quarter_turns
+
+        w, h = self.size
+        k = quarter_turns(frame.rotation)
+        size = (h, w) if k % 2 else (w, h)
+        luma = _luma(frame)
+        if luma is None:  # 10-bit and other formats: one swscale pass to 8-bit gray
+            gray = frame.reformat(*size, format="gray", interpolation="AREA").to_ndarray()
+        else:
+            gray = luma if luma.shape[::-1] == size else cv2.resize(luma, size, interpolation=cv2.INTER_AREA)
+        if k:
+            gray = np.ascontiguousarray(np.rot90(gray, k))
+        self.vo.add(gray, time)
+
+    def poses(self, times: np.ndarray) -> FramePoses:
+        T, valid, quality = self.vo.finish().at(times)
+        return FramePoses(T, valid, self.label, quality)
+
+
+_LUMA_8BIT = {"yuv420p", "yuvj420p", "yuv422p", "yuvj422p", "yuv444p", "yuvj444p", "nv12", "nv21", "gray"}
+
+
+def _luma(frame) -> np.ndarray | None:
+    """The 8-bit Y plane of a decoded frame as a (h, w) view (no conversion), or None for other formats."""
+    if frame.format.name not in _LUMA_8BIT:
+        return None
+    plane = frame.planes[0]
+    rows = np.frombuffer(plane, np.uint8).reshape(plane.height, plane.line_size)
+    return np.ascontiguousarray(rows[:, :plane.width])
+
+
 def decode_to_spool(rec: Recording, info: VideoInfo, config: IngestConfig, spool: Spool,
-                    progress: Progress | None) -> DecodeStats:
+                    progress: Progress | None, feeder: VOFeeder | None = None) -> DecodeStats:
     stats = DecodeStats()
     spool.path.parent.mkdir(parents=True, exist_ok=True)
     with open(spool.path, "wb") as out:
         pending = 0
         for frame in kept_frames(rec.paths, fps=config.fps, size=config.size, jpeg_quality=config.jpeg_quality,
                                  stats=stats, skip_nonref=config.skip_nonref, info=info,
-                                 threads=config.decode_threads):
+                                 threads=config.decode_threads, tracker=feeder,
+                                 track_fps=None if feeder is None else feeder.track_fps):
             spool.add(frame, out)
             pending += 1
             if progress is not None and pending >= 16:
@@ -158,6 +235,8 @@ def per_frame_columns(spool: Spool, poses: FramePoses, actions: Actions, tele: F
         "action": masked_rows(actions.action, actions.valid), "raw_action": masked_rows(actions.raw_action, actions.valid),
         "rot_delta": masked_rows(actions.rot_delta, actions.valid), "action_valid": actions.valid.astype(bool),
         "gripper": None if gripper is None else [None if np.isnan(g) else float(g) for g in gripper],
+        "pose_quality": None if poses.quality is None
+        else [None if not np.isfinite(v) else float(v) for v in poses.quality],
     }
     for name in ("imu_orientation", "gravity", "gyro_mean", "gyro_std", "accel_mean", "accel_std"):
         values = None if tele is None else getattr(tele, name)

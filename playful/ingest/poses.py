@@ -19,7 +19,8 @@ NaN row lies between those samples, or when they are more than ``GAP_FACTOR``
 times the median sample spacing apart. Frame-indexed trajectories (KITTI, COLMAP)
 give each frame the pose of its own decoded-frame number, or none.
 
-``--poses`` choices live in ``POSE_SOURCES``: auto, sidecar, none, vo.
+``--poses`` choices live in ``POSE_SOURCES``: auto (a sidecar if there is one, else
+vo), sidecar, none, vo (monocular visual odometry, ``playful.ingest.vo``).
 """
 
 from __future__ import annotations
@@ -37,7 +38,7 @@ from playful.ingest.trajectories import Trajectory, read_trajectory
 log = logging.getLogger(__name__)
 
 __all__ = ["SIDECAR_NAMES", "GAP_FACTOR", "SNAP_S", "FramePoses", "PoseSource", "PoseSourceUnavailable",
-           "POSE_SOURCES", "SidecarPoses", "find_sidecar", "poses_at", "no_poses", "resolve_pose_source",
+           "POSE_SOURCES", "SidecarPoses", "VOPoses", "find_sidecar", "poses_at", "no_poses", "resolve_pose_source",
            "poses_for"]
 
 # (path relative to the first chapter's folder, format), in order of precedence.
@@ -66,7 +67,8 @@ SNAP_S = 1e-6
 class FramePoses:
     T_wc: np.ndarray     # (M, 4, 4) camera-to-world; identity where invalid
     valid: np.ndarray    # (M,) bool
-    source: str          # "sidecar:tum" etc., or "none"
+    source: str          # "sidecar:tum" etc., "vo", "vo+imu", or "none"
+    quality: np.ndarray | None = None  # (M,) VO inlier ratio, NaN where invalid; None for other sources
 
 
 def _child(folder: Path, name: str, listings: dict[Path, dict[str, list[str]]]) -> Path | None:
@@ -196,18 +198,18 @@ class PoseSourceUnavailable(NotImplementedError, ValueError):
 class PoseSource:
     """What gives a recording its poses; ``label`` is what the catalog records."""
 
-    kind: str                 # "sidecar" | "none"
+    kind: str                 # "sidecar" | "vo" | "none"
     path: Path | None = None  # the sidecar file
     format: str | None = None  # its TRAJECTORY_FORMATS name
 
     @property
     def label(self) -> str:
-        return f"sidecar:{self.format}" if self.kind == "sidecar" else "none"
+        return f"sidecar:{self.format}" if self.kind == "sidecar" else self.kind
 
 
 def _auto(video_paths: Sequence[Path]) -> PoseSource:
     found = find_sidecar(video_paths)
-    return PoseSource("sidecar", *found) if found else PoseSource("none")
+    return PoseSource("sidecar", *found) if found else PoseSource("vo")
 
 
 def _sidecar(video_paths: Sequence[Path]) -> PoseSource:
@@ -224,7 +226,7 @@ def _none(video_paths: Sequence[Path]) -> PoseSource:
 
 
 def _vo(video_paths: Sequence[Path]) -> PoseSource:
-    raise PoseSourceUnavailable("--poses vo (visual odometry) is not available yet; use sidecar or none")
+    return PoseSource("vo")
 
 
 POSE_SOURCES: dict[str, Callable[[Sequence[Path]], PoseSource]] = {
@@ -257,13 +259,22 @@ class SidecarPoses:
         return poses_at(self.trajectory, times=times, source_indices=source_indices)
 
 
-def poses_for(name: str, video_paths: Sequence[Path]) -> SidecarPoses | None:
+@dataclass(frozen=True)
+class VOPoses:
+    """Poses from visual odometry (``playful.ingest.vo``), run by the pipeline while decoding."""
+
+    source: PoseSource
+
+
+def poses_for(name: str, video_paths: Sequence[Path]) -> SidecarPoses | VOPoses | None:
     """Resolve ``--poses name`` and read its sidecar now, so a bad file fails before decoding.
 
-    None when the recording gets no poses (``none``, or ``auto`` without a sidecar);
-    raises TrajectoryError for a malformed sidecar.
+    None when the recording gets no poses (``none``); VOPoses for ``vo`` (and
+    ``auto`` without a sidecar); raises TrajectoryError for a malformed sidecar.
     """
     source = resolve_pose_source(name, video_paths)
     if source.kind == "none":
         return None
+    if source.kind == "vo":
+        return VOPoses(source)
     return SidecarPoses(source, read_trajectory(source.path, source.format))

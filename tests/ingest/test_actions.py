@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from playful import geometry as g
-from playful.ingest.actions import ACTION_NORMS, compute_actions
+from playful.ingest.actions import RUN_MAX_PERCENTILE, ACTION_NORMS, compute_actions
 
 
 @pytest.fixture
@@ -37,13 +37,25 @@ def test_valid_needs_both_poses_and_invalid_is_nan(poses):
         assert np.isnan(field[~actions.valid]).all() and np.isfinite(field[actions.valid]).all()
 
 
-def test_run_max_scales_the_largest_step_to_one(poses):
+def test_run_max_scales_a_robust_maximum_to_one(poses):
     T, valid = poses
     actions = compute_actions(T, valid, norm="run-max")
-    norms = np.linalg.norm(actions.action[actions.valid], axis=1)
-    assert norms.max() == 1.0
-    assert actions.scale == np.linalg.norm(actions.raw_action[actions.valid], axis=1).max()
+    raw = np.linalg.norm(actions.raw_action[actions.valid], axis=1)
+    assert actions.scale == pytest.approx(np.percentile(raw[raw > 0], RUN_MAX_PERCENTILE))
     assert np.allclose(actions.action * actions.scale, actions.raw_action, equal_nan=True)
+
+
+def test_run_max_is_not_ruined_by_one_outlier_step():
+    # 100 steps of 1 cm and one VO glitch of 10 m: the glitch must not shrink the others to 0.001
+    steps = np.full(101, 0.01)
+    steps[50] = 10.0
+    centres = np.concatenate([[0.0], np.cumsum(steps)])
+    T = np.tile(np.eye(4), (len(centres), 1, 1))
+    T[:, 2, 3] = centres
+    actions = compute_actions(T, np.ones(len(centres), dtype=bool), norm="run-max")
+    norms = np.linalg.norm(actions.action[actions.valid], axis=1)
+    assert actions.scale == pytest.approx(0.01)
+    assert np.median(norms) == pytest.approx(1.0) and norms.max() == pytest.approx(1000.0)
 
 
 def test_unit_gives_directions_and_zero_for_no_motion(poses):

@@ -9,6 +9,7 @@ import pytest
 from playful import geometry as g
 from playful.ingest.actions import compute_actions
 from playful.ingest.poses import (
+    VOPoses,
     POSE_SOURCES,
     PoseSource,
     find_sidecar,
@@ -151,12 +152,13 @@ def test_find_sidecar_precedence_and_absence(tmp_path):
 def test_pose_source_registry(tmp_path):
     videos = [tmp_path / "GX010001.MP4"]
     assert set(POSE_SOURCES) == {"auto", "sidecar", "none", "vo"}
-    assert resolve_pose_source("auto", videos) == PoseSource("none")
+    # without a sidecar, auto falls back to visual odometry (issue 4)
+    assert resolve_pose_source("auto", videos) == PoseSource("vo") == resolve_pose_source("vo", videos)
+    assert resolve_pose_source("vo", videos).label == "vo"
+    assert isinstance(poses_for("auto", videos), VOPoses)
     assert resolve_pose_source("none", videos).label == "none"
     with pytest.raises(ValueError, match="GX010001.MP4"):
         resolve_pose_source("sidecar", videos)
-    with pytest.raises(NotImplementedError, match="--poses vo .* use sidecar or none"):
-        resolve_pose_source("vo", videos)
     with pytest.raises(ValueError, match="auto, sidecar, none, vo"):
         resolve_pose_source("slam", videos)
     (tmp_path / "GX010001.tum").write_text("0 0 0 0 0 0 0 1\n")

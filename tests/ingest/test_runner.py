@@ -17,6 +17,7 @@ import pytest
 from playful.geometry import relative_actions
 from playful.ingest import IngestConfig, ingest
 from playful.ingest import catalog as cat
+from playful.ingest.actions import RUN_MAX_PERCENTILE
 from playful.synth import SynthConfig, synth
 from tests.helpers import read_tum
 
@@ -72,7 +73,8 @@ def test_actions_equal_the_ground_truth(catalog_full_rate, videos):
         trans, rot = relative_actions(T)
         raw = np.array(frames["raw_action"][:-1], dtype=float)
         assert np.abs(raw - trans).max() < 1e-6 and np.abs(np.array(frames["rot_delta"][:-1]) - rot).max() < 1e-6
-        scale = np.linalg.norm(trans, axis=1).max()
+        norms = np.linalg.norm(trans, axis=1)
+        scale = np.percentile(norms[norms > 0], RUN_MAX_PERCENTILE)  # run-max: a robust maximum
         assert row["action_scale"] == pytest.approx(scale)
         assert np.abs(np.array(frames["action"][:-1]) - trans / scale).max() < 1e-6
         assert frames["action_valid"] == [True] * (len(t) - 1) + [False] and frames["action"][-1] is None
@@ -114,11 +116,14 @@ def test_real_gopro_files_ingest_with_telemetry(gopro_dir, tmp_path):
     assert summary.ok == 2, summary.failed
     rows = rows_by_name(tmp_path / "cat")
     heromode = rows["max-heromode"]
-    assert heromode["telemetry"] and heromode["pose_source"] == "none" and heromode["env"] == "gopro"
+    # no sidecar: --poses auto falls back to visual odometry, IMU-aided by the camera's CORI
+    assert heromode["telemetry"] and heromode["pose_source"] == "vo+imu" and heromode["env"] == "gopro"
     assert heromode["frames_kept"] == int(np.ceil(315 / 29.97 * 5))  # the first frame at or after each 0.2 s
     frames = frames_of(tmp_path / "cat", heromode)
     assert all(v is not None for v in frames["imu_orientation"]) and all(v is not None for v in frames["gyro_mean"])
-    assert frames["pose_valid"] == [False] * heromode["frames_kept"] and all(a is None for a in frames["action"])
+    assert sum(frames["pose_valid"]) >= 0.9 * heromode["frames_kept"]
+    assert all((q is None) == (not v) for q, v in zip(frames["pose_quality"], frames["pose_valid"]))
+    assert all((a is None) == (not v) for a, v in zip(frames["action"], frames["action_valid"]))
     karma = frames_of(tmp_path / "cat", rows["karma"])
     assert all(v is not None for v in karma["accel_mean"])
     assert min(karma["height"]) == 256 and karma["width"][0] == round(854 * 256 / 480)

@@ -1,0 +1,193 @@
+"""Visual odometry accuracy and cost on synthetic recordings with ground truth, and on a real GoPro file.
+
+    python benchmarks/vo.py                     # play + push at 640x480, 3 recordings of 20 s each
+    python benchmarks/vo.py --recordings 1 --seconds 10   # quicker
+    python benchmarks/vo.py --videos /tmp/vo/bench   # reuse recordings made before (play/ and push/ inside)
+
+For every recording it runs ``play ingest`` three times (fps 5, size 256, one
+worker): ``--poses none`` (the baseline ingest time), ``--poses vo`` with IMU
+rotations and ``--poses vo`` without (``vo_imu=False``), and prints per
+recording and pooled over each kind (steps of all recordings together):
+
+* direction error (deg) of actions, median and p90, counting only steps where the
+  true camera moves more than 1 cm between kept frames (5 cm/s);
+* scale consistency: one scale per recording, median |s |a_vo| / |a_true| - 1|;
+* ATE (m, after Sim(3) Umeyama alignment), RPE (translation m per step after the
+  scale fit; rotation deg per step), and the fraction of kept frames invalid;
+* ingest time with VO against without (target: at most 1.5x), here and on
+  ``--speed-files`` (default: benchmarks/ingest.py's cached 1080p30 H.264 video).
+
+Targets (issue 4): median <= 3 deg with IMU, <= 5 without; p90 <= 10; < 5 % invalid;
+scale median <= 0.2. Then, on ``../shared/fixtures/gopro/max-heromode.mp4``
+(real, no translation truth), VO rotation deltas without IMU against the
+camera's CORI deltas between kept frames.
+"""
+
+from __future__ import annotations
+
+import argparse
+import shutil
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+import pyarrow.parquet as pq
+
+from playful.geometry import matrix_to_rotvec, pose_from_tq, quat_to_matrix
+from playful.ingest import IngestConfig, ingest
+from playful.ingest import catalog as cat
+from playful.ingest.poses import poses_at
+from playful.ingest.trajectories import read_trajectory
+from playful.ingest.vo.metrics import pose_metrics
+
+FIXTURE = Path(__file__).resolve().parents[1].parent / "shared" / "fixtures" / "gopro" / "max-heromode.mp4"
+
+
+def make_videos(root: Path, recordings: int, seconds: float, seed: int) -> None:
+    from playful.synth import SynthConfig, synth
+
+    for kind in ("play", "push"):
+        if not (root / kind).is_dir():
+            synth(SynthConfig(out=root / kind, kind=kind, recordings=recordings, seconds=seconds, fps=10,
+                              size=(640, 480), workers=1, seed=seed))
+
+
+def run_ingest(video: Path, out: Path, **options) -> tuple[dict, dict, float]:
+    shutil.rmtree(out, ignore_errors=True)
+    t0 = time.perf_counter()
+    summary = ingest(IngestConfig(videos=video, out=out, fps=5, size=256, workers=1, decode_threads=1, **options))
+    elapsed = time.perf_counter() - t0
+    (row,) = summary.rows
+    if row["status"] != "ok":
+        raise SystemExit(f"{video}: {row['error']}")
+    return row, pq.read_table(cat.frames_path(out, row["id"])).to_pydict(), elapsed
+
+
+def frame_poses(frames: dict) -> tuple[np.ndarray, np.ndarray]:
+    T = np.tile(np.eye(4), (len(frames["time"]), 1, 1))
+    for i, p in enumerate(frames["pose"]):
+        if p is not None:
+            T[i] = pose_from_tq(np.array(p[:3]), np.array(p[3:]))
+    return T, np.array(frames["pose_valid"], bool)
+
+
+def evaluate(video: Path, frames: dict) -> dict:
+    T, valid = frame_poses(frames)
+    truth = poses_at(read_trajectory(video.with_suffix(".tum"), "tum"), times=np.array(frames["time"]),
+                     source_indices=np.array(frames["source_index"]))
+    return pose_metrics(T, valid, truth.T_wc, truth.valid, moving=0.01)
+
+
+def fmt(m: dict) -> str:
+    return (f"dir med {m['dir_median']:5.2f} p90 {m['dir_p90']:6.2f} deg | scale {m['scale_median']:.3f} | "
+            f"ATE {m['ate']:.3f} m (path {m.get('path_length', float('nan')):.1f} m) | "
+            f"RPE {m['rpe_t'] * 100:.1f} cm {m['rpe_r']:.2f} deg | invalid {100 * m['invalid']:.1f} % | "
+            f"{m['steps_moving']} moving steps")
+
+
+def pooled(ms: list[dict]) -> str:
+    d = np.concatenate([m["dir_errors"] for m in ms if "dir_errors" in m])
+    s = np.concatenate([m["scale_errors"] for m in ms if "scale_errors" in m])
+    frames = sum(m["frames"] for m in ms)
+    invalid = sum(m["invalid"] * m["frames"] for m in ms) / frames
+    return (f"dir med {np.median(d):5.2f} p90 {np.percentile(d, 90):6.2f} deg | scale {np.median(s):.3f} | "
+            f"invalid {100 * invalid:.1f} % | {len(d)} moving steps | ATE mean {np.mean([m['ate'] for m in ms]):.3f} m")
+
+
+def _deltas(R: np.ndarray) -> np.ndarray:
+    return np.array([matrix_to_rotvec(R[i].T @ R[i + 1]) for i in range(len(R) - 1)])
+
+
+def heromode(tmp: Path) -> None:
+    """Real file: VO rotation deltas (no IMU) against CORI and against the stabilised image, CORI x IORI."""
+    from playful.ingest.frame_telemetry import recording_telemetry, sample
+    from playful.geometry import quat_slerp, rotvec_to_matrix
+    from playful.ingest.vo import image_orientation
+
+    if not FIXTURE.is_file():
+        print(f"\n{FIXTURE} not found; real-file rotation check skipped")
+        return
+    videos = tmp / "real"
+    videos.mkdir(exist_ok=True)
+    shutil.copy(FIXTURE, videos / FIXTURE.name)
+    print(f"\nreal file {FIXTURE.name} (848x480 H.264 29.97 fps, stabilised; no --calib: the GoPro Wide approximation)")
+    _, t_none = run_ingest(videos, tmp / "real_none", poses="none")[1:]
+    runs = {imu: run_ingest(videos, tmp / f"real_{imu}", poses="vo", vo_imu=imu) for imu in (False, True)}
+    frames = runs[False][1]
+    times = np.array(frames["time"])
+    joined = recording_telemetry([videos / FIXTURE.name], [0.0])
+    cori = quat_to_matrix(sample(joined.orientation, times, quat_slerp, width=4))
+    image = quat_to_matrix(sample(image_orientation([videos / FIXTURE.name], [0.0], joined), times, quat_slerp, width=4))
+    refs = {"CORI": _deltas(cori), "CORI x IORI (image)": _deltas(image)}
+    for imu, (_, fr, el) in runs.items():
+        ok = np.array(fr["action_valid"], bool)[:-1]
+        vo_d = np.array([r if r is not None else [np.nan] * 3 for r in fr["rot_delta"][:-1]])
+        print(f"  VO {'with' if imu else 'without'} IMU: {ok.sum()} valid steps of {len(ok)}, pose_valid "
+              f"{100 * np.mean(fr['pose_valid']):.0f} %, ingest {el:.2f} s vs {t_none:.2f} s without VO "
+              f"= {el / t_none:.2f}x")
+        for name, ref in refs.items():
+            err = np.array([np.degrees(np.linalg.norm(matrix_to_rotvec(rotvec_to_matrix(v).T @ rotvec_to_matrix(r))))
+                            for v, r in zip(vo_d[ok], ref[ok])])
+            mag = np.degrees(np.linalg.norm(ref[ok], axis=1))
+            print(f"    vs {name:20s}: its deltas median {np.median(mag):.2f} deg (p90 {np.percentile(mag, 90):.2f}); "
+                  f"|VO - it| median {np.median(err):.2f} deg, p90 {np.percentile(err, 90):.2f}, max {err.max():.2f}")
+    a0, a1 = (np.array([r if r is not None else [np.nan] * 3 for r in runs[i][1]["action"]]) for i in (False, True))
+    both = np.isfinite(a0).all(1) & np.isfinite(a1).all(1) & (np.linalg.norm(a0, axis=1) > 0.05) \
+        & (np.linalg.norm(a1, axis=1) > 0.05)
+    if both.any():
+        c = np.sum(a0[both] * a1[both], 1) / np.linalg.norm(a0[both], axis=1) / np.linalg.norm(a1[both], axis=1)
+        ang = np.degrees(np.arccos(np.clip(c, -1, 1)))
+        print(f"  translation direction, VO with IMU vs without (no truth; agreement only): median {np.median(ang):.1f} deg,"
+              f" p90 {np.percentile(ang, 90):.1f} over {both.sum()} steps with both norms > 0.05")
+
+
+def speed(files: list[Path], tmp: Path) -> None:
+    """Ingest time with and without VO on other files (default: benchmarks/ingest.py's cached 1080p30 video)."""
+    for f in files:
+        if not f.is_file():
+            print(f"\n{f} not found (run benchmarks/ingest.py once to make it); speed check skipped")
+            continue
+        videos = tmp / "speed"
+        shutil.rmtree(videos, ignore_errors=True)
+        videos.mkdir()
+        shutil.copy(f, videos / f.name)
+        t_none = min(run_ingest(videos, tmp / "speed_none", poses="none")[2] for _ in range(2))
+        row, _, t_vo = run_ingest(videos, tmp / "speed_vo", poses="vo")
+        print(f"\nspeed {f.name}: ingest {t_vo:.2f} s with VO ({row['pose_source']}, {row['poses_valid']} of "
+              f"{row['frames_kept']} kept frames posed) vs {t_none:.2f} s without = {t_vo / t_none:.2f}x (target <= 1.5x)")
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--videos", type=Path, default=None, help="folder with play/ and push/ synth recordings")
+    ap.add_argument("--recordings", type=int, default=3)
+    ap.add_argument("--seconds", type=float, default=20.0)
+    ap.add_argument("--seed", type=int, default=1)
+    ap.add_argument("--speed-files", type=Path, nargs="*",
+                    default=[Path(tempfile.gettempdir()) / "playful-bench" / "h264-1080p-180f.mp4"])
+    args = ap.parse_args()
+    tmp = Path(tempfile.mkdtemp(prefix="playful-vo-"))
+    root = args.videos or tmp / "videos"
+    make_videos(root, args.recordings, args.seconds, args.seed)
+    results: dict = {}
+    for kind in ("play", "push"):
+        for video in sorted((root / kind).rglob("GX01*.MP4")):
+            _, _, t_none = run_ingest(video, tmp / "c_none", poses="none")
+            for use_imu in (True, False):
+                row, frames, t_vo = run_ingest(video, tmp / "c_vo", poses="vo", vo_imu=use_imu)
+                m = evaluate(video, frames)
+                results.setdefault((kind, use_imu), []).append(m)
+                print(f"{kind:4s} {video.parent.name}/{video.name} {'IMU   ' if use_imu else 'no IMU'} {fmt(m)} | "
+                      f"ingest {t_vo:.2f} s vs {t_none:.2f} s without VO = {t_vo / t_none:.2f}x", flush=True)
+    print("\npooled over recordings (targets: median <= 3 deg IMU / 5 no IMU, p90 <= 10, invalid < 5 %, scale <= 0.2)")
+    for (kind, use_imu), ms in results.items():
+        print(f"  {kind:4s} {'IMU   ' if use_imu else 'no IMU'} {pooled(ms)}")
+    heromode(tmp)
+    speed(args.speed_files, tmp)
+    shutil.rmtree(tmp, ignore_errors=True)
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,83 @@
+"""Monocular visual odometry on decoded frames (OpenCV only), optionally aided by the GoPro IMU.
+
+Pipeline, per tracked frame (grayscale, at ``VOOptions.track_size`` on the short side):
+
+1. **Tracking**: KLT (``cv2.calcOpticalFlowPyrLK``) with a forward-backward check
+   (``FB_MAX_PX``); new corners (``cv2.goodFeaturesToTrack``) when fewer than
+   ``REPLENISH`` x ``max_features`` survive. Nothing is detected or kept inside the
+   grabber mask (fractions ``x0, y0, x1, y1`` of the frame, ``DEFAULT_MASK``: the
+   bottom-centre region where the reacher-grabber is always in view; it moves with
+   the camera, so its features would pull the estimate towards zero motion).
+   Points are undistorted to normalised coordinates (``Camera.normalise``:
+   ``cv2.fisheye.undistortPoints`` or ``cv2.undistortPoints``).
+2. **Rotation**: with IMU each frame's camera-to-world rotation comes from the
+   gpmd track (``imu.imu_rotation_source``; ``camera_axes`` conventions): CORI,
+   or for stabilised video (IORI present) the image's orientation CORI ⊗ IORI
+   (``imu.image_orientation``), else integrated GYRO; relative to the first
+   tracked frame. Vision then solves only for positions, and the IMU rotation also
+   predicts where each feature moves (KLT's initial flow), which keeps tracks
+   through fast turns. Without IMU, rotation comes from the essential matrix
+   (``cv2.findEssentialMat`` + ``cv2.recoverPose``) at initialisation and from PnP
+   afterwards, replaced by the rotation of an essential matrix to the last
+   keyframe (``cv2.USAC_ACCURATE``, all common tracks) where the two agree within
+   ``E_AGREE_DEG``: PnP rotations couple with landmark depth errors.
+3. **Initialisation** (and re-initialisation): wait until the rotation-compensated
+   median parallax to the first frame exceeds ``INIT_PX`` (``INIT_PX_NO_IMU``),
+   then solve the translation direction: with a known rotation R each
+   correspondence gives ``t . (R x1 x x2) = 0``, a 2-point RANSAC + linear least
+   squares problem (sign by cheirality); without IMU the essential matrix.
+   Inliers are triangulated into landmarks; the frames in between get PnP poses
+   on the new map. Frames whose motion a pure rotation explains (the IMU's, or
+   without IMU the nearest rotation to a homography) keep the first frame's
+   centre: a camera that only turns makes zero steps, not noise.
+4. **Tracking against the map**: every later frame's camera centre by RANSAC PnP
+   on the visible landmarks (with known rotation: a linear 2-point problem,
+   reweighted to reprojection error; otherwise ``cv2.solvePnPRansac`` + LM).
+   Outliers leave the map (a drifting track, a moving object) and may be
+   triangulated again. Keyframes when the compensated parallax to the last
+   keyframe exceeds ``KEYFRAME_PX`` or too few landmarks remain; at a keyframe
+   every track is (re-)triangulated from its first keyframe observation (the
+   longest baseline, so depth, and with it scale, improves as a point is seen
+   longer: the local refinement). New landmarks are placed with poses that came
+   from older ones, so relative scale carries along the recording.
+5. **Pauses**: a frame whose rotation-compensated median flow to the previous
+   frame is below ``PAUSE_PX`` keeps the previous centre (a zero step).
+6. **Losing the map** (too few landmarks in view after a fast turn) with IMU
+   rotations: a new map starts at the current pose in the same segment, its scale
+   taken from landmarks of the old map seen again (median depth ratio), else from
+   the old map's median landmark distance, else from the recent speed.
+   **Failures** (too few tracks or inliers: blur, a white wall; without IMU, a
+   lost map): the frame gets ``valid = False``, VO re-initialises in a new
+   segment, and frames of different segments never form a valid action
+   (:meth:`VOTrack.at`). An initialisation that cannot succeed for
+   ``INIT_TIMEOUT_S`` restarts; its waiting frames stay invalid unless a rotation
+   explained their motion. Nothing here raises for bad video.
+
+Monocular scale is unknown: VO positions are in arbitrary units (the first
+baseline), so actions are normalised per recording (``run-max``, a robust
+maximum). ``quality`` is the PnP (or two-view) inlier ratio of each frame.
+
+Modules: ``odometry`` (the state machine), ``solvers`` (triangulation, RANSAC
+solvers), ``imu`` (rotations from the gpmd track), ``mask`` (the ``--mask``
+option), ``metrics`` (accuracy against ground truth, for benchmarks and tests).
+Accuracy and cost: ``benchmarks/vo.py``.
+"""
+
+from __future__ import annotations
+
+from playful.ingest.vo.mask import DEFAULT_MASK, parse_mask
+
+__all__ = ["DEFAULT_MASK", "VOOptions", "VOTrack", "VisualOdometry", "parse_mask", "imu_rotation_source",
+           "image_orientation"]
+
+_LAZY = {"VOOptions": "odometry", "VOTrack": "odometry", "VisualOdometry": "odometry",
+         "imu_rotation_source": "imu", "image_orientation": "imu"}
+
+
+def __getattr__(name: str):
+    # Lazy, so that the ingest config can read the mask option without importing OpenCV.
+    if name in _LAZY:
+        import importlib
+
+        return getattr(importlib.import_module(f"playful.ingest.vo.{_LAZY[name]}"), name)
+    raise AttributeError(f"module 'playful.ingest.vo' has no attribute {name!r}")

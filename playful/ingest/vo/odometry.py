@@ -1,0 +1,593 @@
+"""The VO state machine: tracking, initialisation, localisation against the map, keyframes, failures.
+
+See ``playful.ingest.vo`` for the method. Constants below are pixels: noise-like
+ones (``FB_MAX_PX``, ``RANSAC_PX``) at a 240-pixel short side, scaled with the
+tracking image; parallax thresholds (``INIT_PX``, ``KEYFRAME_PX``, ``STILL_PX``,
+``PAUSE_PX``) at a focal length of ``REFERENCE_FOCAL`` pixels, scaled with the
+focal length, so that they stand for the same angle on a wide fisheye.
+"""
+
+from __future__ import annotations
+
+import logging
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+
+from playful.ingest.vo.mask import DEFAULT_MASK
+from playful.ingest.vo.solvers import (
+    bearing,
+    centre_known_rotation,
+    pnp,
+    project,
+    translation_known_rotation,
+    triangulate,
+)
+
+log = logging.getLogger("playful.ingest.vo")
+
+__all__ = ["VOOptions", "VOTrack", "VisualOdometry"]
+
+REFERENCE_FOCAL = 160.0  # px: parallax thresholds below hold for this focal length (90 deg over 320 px)
+FB_MAX_PX = 1.0        # forward-backward KLT error, pixels at tracking size
+REPLENISH = 0.5        # detect new corners when fewer than this fraction of max_features survive
+MIN_TRACKS = 15        # fewer tracked points: failure
+MIN_INLIERS = 12       # fewer PnP / two-view inliers: failure
+MIN_INLIER_RATIO = 0.3
+INIT_PX = 6.0          # compensated parallax (px at 240 px short side) that starts a map (IMU rotation)
+INIT_PX_NO_IMU = 10.0  # the same for the essential matrix, which needs a wider baseline
+KEYFRAME_PX = 5.0      # compensated parallax to the last keyframe that makes a new one
+STILL_PX = 3.0         # no IMU, no map: motion a rotation explains this well is a zero step
+PAUSE_PX = 0.15        # compensated median flow below this: the camera did not move
+RANSAC_PX = 1.5        # inlier threshold, px at 240 px short side
+MIN_ANGLE_DEG = 1.0    # triangulation angle for a landmark
+E_MIN_POINTS = 30      # common tracks for the essential-matrix rotation (no IMU)
+E_AGREE_DEG = 3.0      # ... and its largest disagreement with PnP
+MIN_SHARED = 5         # landmarks of a lost map seen again that fix a new map's scale
+INIT_TIMEOUT_S = 3.0   # pending frames of an initialisation that never succeeds become invalid
+
+
+@dataclass(frozen=True)
+class VOOptions:
+    mask: tuple[float, float, float, float] | None = DEFAULT_MASK
+    track_size: int = 240     # short side of the tracking image, pixels
+    max_features: int = 200
+    use_imu: bool = True
+
+
+@dataclass
+class VOTrack:
+    """Poses of every tracked frame."""
+
+    times: np.ndarray     # (N,) s
+    T_wc: np.ndarray      # (N, 4, 4), identity where invalid
+    valid: np.ndarray     # (N,) bool
+    quality: np.ndarray   # (N,) inlier ratio, NaN where invalid
+    segment: np.ndarray   # (N,) int: map id; poses of different segments are not comparable
+    imu: bool = False
+
+    def at(self, times: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(T_wc, valid, quality) at kept-frame ``times`` (each a tracked frame's time).
+
+        A frame whose segment differs from the previous kept frame's is invalid, so
+        no action spans a re-initialisation.
+        """
+        times = np.asarray(times, dtype=np.float64)
+        M = len(times)
+        T = np.tile(np.eye(4), (M, 1, 1))
+        valid = np.zeros(M, dtype=bool)
+        quality = np.full(M, np.nan)
+        if not len(self.times):
+            return T, valid, quality
+        k = np.clip(np.searchsorted(self.times, times - 1e-6), 0, len(self.times) - 1)
+        hit = np.abs(self.times[k] - times) <= 1e-6
+        valid = hit & self.valid[k]
+        T[valid] = self.T_wc[k[valid]]
+        quality[valid] = self.quality[k[valid]]
+        seg = self.segment[k]
+        for j in range(1, M):
+            if valid[j] and valid[j - 1] and seg[j] != seg[j - 1]:
+                valid[j] = False
+                T[j] = np.eye(4)
+                quality[j] = np.nan
+        return T, valid, quality
+
+
+@dataclass
+class _Frame:
+    time: float
+    ids: np.ndarray
+    xn: np.ndarray                 # (n, 2) normalised
+    R_imu: np.ndarray | None       # camera-to-world from the IMU (relative to the first frame)
+    R: np.ndarray | None = None    # estimated camera-to-world
+    C: np.ndarray | None = None    # camera centre
+    valid: bool = False
+    quality: float = float("nan")
+    segment: int = 0
+    R_rel: np.ndarray | None = None  # a waiting frame's rotation from the map's first view (no IMU)
+
+
+@dataclass
+class _Anchor:
+    xn: np.ndarray  # (2,) first keyframe observation
+    R: np.ndarray
+    C: np.ndarray
+    angle: float = 0.0  # triangulation angle of the current landmark, degrees
+
+
+class VisualOdometry:
+    """Feed grayscale frames in time order with :meth:`add`; :meth:`finish` gives the track."""
+
+    def __init__(self, camera, options: VOOptions = VOOptions(),
+                 imu_rotation: Callable[[float], np.ndarray | None] | None = None):
+        self.cam = camera
+        self.opt = options
+        self.imu = imu_rotation if options.use_imu else None
+        s = min(camera.width, camera.height) / 240.0  # pixel noise scales with the image ...
+        self.f = camera.focal
+        g = self.f / REFERENCE_FOCAL  # ... parallax (an angle) with the focal length
+        self.px = 1.0 / self.f  # one pixel in normalised units
+        self.init_px = (INIT_PX if self.imu is not None else INIT_PX_NO_IMU) * g
+        self.kf_px, self.pause_px, self.still_px = KEYFRAME_PX * g, PAUSE_PX * g, STILL_PX * g
+        self.ransac = RANSAC_PX * s * self.px
+        self.min_dist = max(5, int(round(8 * s)))
+        self.frames: list[_Frame] = []
+        self.prev_gray = None
+        self.pts = np.zeros((0, 2), np.float32)
+        self.ids = np.zeros(0, np.int64)
+        self.vel = np.zeros((0, 2))
+        self.next_id = 0
+        self.mask_img = self._mask_image()
+        self.R0_imu_inv = None
+        self.segment = 0
+        self._reset_map()
+        self.failures: list[tuple[float, str]] = []
+        self.old_landmarks: dict[int, np.ndarray] = {}
+        self.old_depth: float | None = None
+        self.last_depth: float | None = None
+        self.maps = 0
+        self.speeds: list[float] = []  # |dC| / dt of valid steps of the current segment
+        self.last_speed = 1.0
+
+    # ---- tracking ----------------------------------------------------------------
+
+    def _mask_image(self) -> np.ndarray:
+        m = np.full((self.cam.height, self.cam.width), 255, np.uint8)
+        if self.opt.mask is not None:
+            x0, y0, x1, y1 = self.opt.mask
+            m[int(y0 * self.cam.height):int(np.ceil(y1 * self.cam.height)),
+              int(x0 * self.cam.width):int(np.ceil(x1 * self.cam.width))] = 0
+        return m
+
+    def _in_mask(self, pts: np.ndarray) -> np.ndarray:
+        x = np.clip(pts[:, 0].round().astype(int), 0, self.cam.width - 1)
+        y = np.clip(pts[:, 1].round().astype(int), 0, self.cam.height - 1)
+        inside = (pts[:, 0] >= 0) & (pts[:, 1] >= 0) & (pts[:, 0] <= self.cam.width - 1) & \
+            (pts[:, 1] <= self.cam.height - 1)
+        return inside & (self.mask_img[y, x] > 0)
+
+    def _predict(self, R21: np.ndarray | None) -> np.ndarray:
+        """Where the points should be: the IMU rotation if known, else each track's last velocity."""
+        if R21 is not None:
+            y = bearing(self.cam.normalise(self.pts)) @ R21.T
+            ok = y[:, 2] > 0.05
+            pred = self.pts + self.vel
+            if ok.any():
+                pred[ok] = self.cam.project(y[ok, :2] / y[ok, 2:3])
+            return pred.astype(np.float32)
+        return (self.pts + self.vel).astype(np.float32)
+
+    def _track(self, gray: np.ndarray, R21: np.ndarray | None = None) -> None:
+        if self.prev_gray is not None and len(self.pts):
+            p0 = self.pts.reshape(-1, 1, 2)
+            guess = self._predict(R21).reshape(-1, 1, 2)
+            lk = dict(winSize=(15, 15), maxLevel=3, flags=cv2.OPTFLOW_USE_INITIAL_FLOW,
+                      criteria=(cv2.TERM_CRITERIA_EPS | cv2.TERM_CRITERIA_COUNT, 20, 0.03))
+            p1, st, _ = cv2.calcOpticalFlowPyrLK(self.prev_gray, gray, p0, guess.copy(), **lk)
+            p0r, st2, _ = cv2.calcOpticalFlowPyrLK(gray, self.prev_gray, p1, p0.copy(), **lk)
+            fb = np.linalg.norm((p0r - p0).reshape(-1, 2), axis=1)
+            p1 = p1.reshape(-1, 2)
+            ok = (st.ravel() == 1) & (st2.ravel() == 1) & (fb < FB_MAX_PX) & self._in_mask(p1)
+            vel = p1 - self.pts
+            self.pts, self.ids, self.vel = p1[ok].astype(np.float32), self.ids[ok], vel[ok]
+        else:
+            self.pts, self.ids = np.zeros((0, 2), np.float32), np.zeros(0, np.int64)
+            self.vel = np.zeros((0, 2))
+        if len(self.pts) < REPLENISH * self.opt.max_features:
+            mask = self.mask_img.copy()
+            for x, y in self.pts:
+                cv2.circle(mask, (int(x), int(y)), self.min_dist, 0, -1)
+            new = cv2.goodFeaturesToTrack(gray, self.opt.max_features - len(self.pts), 0.005, self.min_dist,
+                                          mask=mask, blockSize=5)
+            if new is not None:
+                new = new.reshape(-1, 2).astype(np.float32)
+                self.pts = np.concatenate([self.pts, new])
+                v0 = np.median(self.vel, axis=0) if len(self.vel) else np.zeros(2)
+                self.vel = np.concatenate([self.vel, np.tile(v0, (len(new), 1))])
+                self.ids = np.concatenate([self.ids, np.arange(self.next_id, self.next_id + len(new))])
+                self.next_id += len(new)
+        self.prev_gray = gray
+
+    # ---- public ------------------------------------------------------------------
+
+    def add(self, gray: np.ndarray, time: float) -> None:
+        if gray.shape != (self.cam.height, self.cam.width):
+            raise ValueError(f"VO frame {gray.shape} does not match the camera {self.cam.height}x{self.cam.width}")
+        R_imu = None
+        if self.imu is not None:
+            R = self.imu(float(time))
+            if R is not None:
+                if self.R0_imu_inv is None:
+                    self.R0_imu_inv = R.T
+                R_imu = self.R0_imu_inv @ R
+        last = self.frames[-1].R_imu if self.frames else None
+        self._track(gray, None if R_imu is None or last is None else R_imu.T @ last)
+        fr = _Frame(float(time), self.ids.copy(), self.cam.normalise(self.pts), R_imu, segment=self.segment)
+        self.frames.append(fr)
+        try:
+            self._step(fr)
+        except cv2.error as err:  # a degenerate configuration inside OpenCV: treat as a failure
+            log.debug("VO frame at %.3f s: %s", time, err)
+            self._fail(fr)
+
+    def finish(self) -> VOTrack:
+        self._expire_pending(force=True)
+        n = len(self.frames)
+        T = np.tile(np.eye(4), (n, 1, 1))
+        valid = np.zeros(n, bool)
+        quality = np.full(n, np.nan)
+        for i, fr in enumerate(self.frames):
+            if fr.valid:
+                T[i, :3, :3], T[i, :3, 3] = fr.R, fr.C
+                valid[i], quality[i] = True, fr.quality
+        track = VOTrack(np.array([f.time for f in self.frames]), T, valid, quality,
+                        np.array([f.segment for f in self.frames], dtype=np.int64), self.imu is not None)
+        log.info("VO: %d of %d tracked frames valid, %d segments%s", int(valid.sum()), n, self.segment + 1,
+                 " (IMU rotation)" if self.imu is not None else "")
+        return track
+
+    # ---- state machine -----------------------------------------------------------
+
+    def _reset_map(self) -> None:
+        self.landmarks: dict[int, np.ndarray] = {}
+        self.anchors: dict[int, _Anchor] = {}
+        self.init_frame: _Frame | None = None
+        self.pending: list[_Frame] = []
+        self.kf: _Frame | None = None
+        self.kf_visible = 0
+
+    def _fail(self, fr: _Frame, reason: str = "") -> None:
+        log.debug("VO frame at %.3f s failed: %s", fr.time, reason)
+        self.failures.append((fr.time, reason))
+        fr.valid = False
+        for p in self.pending:
+            p.valid = False
+        if self.speeds:
+            self.last_speed = self._speed_guess()
+        self.speeds = []
+        self.segment += 1  # poses after a failure are not comparable with those before
+        self._reset_map()
+
+    def _expire_pending(self, force: bool = False) -> None:
+        if self.init_frame is None:
+            return
+        if force or (self.frames[-1].time - self.init_frame.time > INIT_TIMEOUT_S):
+            # rotation-only frames (valid, zero step) stay; frames that waited for a solution become
+            # rotation-only too when a rotation explained their motion to within INIT_PX (no map was
+            # ever possible: too little translation), else they stay invalid
+            k = self.init_frame
+            for p in self.pending:
+                if not p.valid and p.R_rel is not None and k.valid:
+                    p.R, p.C, p.valid, p.quality = k.R @ p.R_rel.T, k.C.copy(), True, 0.0
+            self.init_frame, self.pending = None, []
+
+    def _step(self, fr: _Frame) -> None:
+        if len(fr.ids) < MIN_TRACKS:
+            self._fail(fr, f"{len(fr.ids)} tracks")
+            return
+        if self.kf is None:
+            self._initialise(fr)
+        else:
+            self._localise(fr)
+
+    @staticmethod
+    def _common(a: _Frame, b: _Frame) -> tuple[np.ndarray, np.ndarray]:
+        _, ia, ib = np.intersect1d(a.ids, b.ids, assume_unique=True, return_indices=True)
+        return ia, ib
+
+    def _parallax_px(self, x1: np.ndarray, x2: np.ndarray, R21: np.ndarray) -> float:
+        """Median |x2 - proj(R21 x1)| in pixels: image motion not explained by rotation."""
+        y = bearing(x1) @ R21.T
+        with np.errstate(divide="ignore", invalid="ignore"):
+            p = y[:, :2] / y[:, 2:3]
+        d = np.linalg.norm(p - x2, axis=1)
+        d = d[np.isfinite(d)]
+        return float(np.median(d)) * self.f if len(d) else 0.0
+
+    # ---- initialisation ----------------------------------------------------------
+
+    def _start(self, fr: _Frame) -> None:
+        """``fr`` becomes the first view of a new map, at the last known centre (or the origin).
+
+        Within a segment this continues the trajectory; after a failure it starts a
+        new segment's coordinates (rotation from the IMU, else the last one).
+        """
+        last = next((f for f in reversed(self.frames) if f.valid and f is not fr), None)
+        fr.C = last.C.copy() if last is not None else np.zeros(3)
+        fr.R = fr.R_imu if fr.R_imu is not None else (last.R.copy() if last is not None else np.eye(3))
+        fr.valid, fr.quality = True, 0.0
+        self.init_frame, self.pending = fr, []
+
+    def _rotation_only(self, fr: _Frame, R21: np.ndarray, support: float) -> None:
+        """No parallax yet: the frame keeps the first view's centre (a zero step) and turns by R21."""
+        k = self.init_frame
+        if k.valid:
+            fr.R, fr.C, fr.valid, fr.quality = k.R @ R21.T, k.C.copy(), True, support
+            self.pending.append(fr)
+        else:
+            self._wait(fr)
+
+    def _initialise(self, fr: _Frame) -> None:
+        if self.init_frame is None:
+            self._start(fr)
+            return
+        k = self.init_frame
+        ia, ib = self._common(k, fr)
+        if len(ia) < MIN_TRACKS:  # the first frame's tracks are gone: start again here
+            self._expire_pending(force=True)
+            self._start(fr)
+            return
+        x1, x2 = k.xn[ia], fr.xn[ib]
+        support = len(ia) / max(len(fr.ids), 1)
+        imu = k.R_imu is not None and fr.R_imu is not None
+        if imu:
+            R21 = fr.R_imu.T @ k.R_imu  # X2 = R21 X1 + t21
+            if self._parallax_px(x1, x2, R21) < self.init_px:
+                self._rotation_only(fr, R21, support)
+                return
+            t21, inl = translation_known_rotation(x1, x2, R21, self.ransac)
+        else:
+            # without IMU a frame is called rotation-only (a zero step) only when a pure rotation
+            # explains its motion to within STILL_PX; otherwise it waits for the map (and PnP)
+            raw = float(np.median(np.linalg.norm(x2 - x1, axis=1))) * self.f
+            if raw < self.pause_px:  # no image motion at all
+                self._rotation_only(fr, np.eye(3), support)
+                return
+            H, hm = cv2.findHomography(x1, x2, cv2.RANSAC, self.ransac)
+            if H is not None and hm is not None and hm.sum() >= MIN_INLIERS:
+                H = H if np.linalg.det(H) > 0 else -H  # a homography's scale has either sign
+                U, _, Vt = np.linalg.svd(H)
+                Rh = U @ np.diag([1, 1, np.linalg.det(U @ Vt)]) @ Vt  # the nearest rotation
+                par = self._parallax_px(x1, x2, Rh)
+                if par < self.still_px:
+                    self._rotation_only(fr, Rh, support)
+                    return
+                fr.R_rel = Rh if par < self.init_px else None
+            if raw < self.init_px:
+                self._wait(fr)
+                return
+            E, m = cv2.findEssentialMat(x1, x2, np.eye(3), method=cv2.RANSAC, prob=0.999, threshold=self.ransac)
+            if E is None or E.shape != (3, 3):
+                self._wait(fr)
+                return
+            _, R21, t21, m2 = cv2.recoverPose(E, x1, x2, np.eye(3), mask=m.copy())
+            inl = m2.ravel() > 0
+            t21 = t21.ravel()
+            if self._parallax_px(x1[inl], x2[inl], R21) < self.init_px if inl.sum() else True:
+                self._wait(fr)
+                return
+        if t21 is None or inl.sum() < MIN_INLIERS:
+            self._wait(fr)
+            return
+        # poses: the map starts where the last one ended (or at the origin)
+        last = next((f for f in reversed(self.frames[:-1]) if f.valid and f is not k), None)
+        if k.valid:
+            C1, R1 = k.C, k.R
+        else:
+            C1 = last.C.copy() if last is not None else np.zeros(3)
+            R1 = k.R_imu if imu else (last.R.copy() if last is not None else np.eye(3))
+        first_map = not self.speeds and self.last_speed == 1.0 and self.segment == 0 and not self.maps
+        baseline = 1.0 if first_map else max(self._speed_guess() * (fr.time - k.time), 1e-9)
+        self.maps += 1
+        R2 = R1 @ R21.T
+        C2 = C1 - baseline * (R2 @ t21)
+        k.R, k.C = R1, C1
+        fr.R, fr.C = R2, C2
+        d1, d2 = bearing(x1[inl]) @ R1.T, bearing(x2[inl]) @ R2.T
+        X, s, u, ang = triangulate(C1, d1, C2, d2)
+        good = (s > 0) & (u > 0) & (ang > MIN_ANGLE_DEG * 0.5)
+        if good.sum() < MIN_INLIERS:
+            self._wait(fr)
+            return
+        ids = fr.ids[ib][inl]
+        if not first_map:  # carry the scale over from the map that was lost, where possible
+            f = self._scale_from_old_map(ids[good], X[good], C1)
+            if f is not None:
+                X = C1 + (X - C1) * f
+                C2 = C1 + (C2 - C1) * f
+                fr.C = C2
+        for j in np.flatnonzero(good):
+            self.landmarks[int(ids[j])] = X[j]
+        for j, i in enumerate(ia):
+            self.anchors[int(k.ids[i])] = _Anchor(k.xn[i], R1, C1, 0.0)
+        for j in np.flatnonzero(good):
+            self.anchors[int(ids[j])].angle = float(ang[j])
+        k.valid, k.quality = True, float(inl.mean())
+        fr.valid, fr.quality = True, float(inl.mean())
+        self.kf, self.kf_visible = fr, int(good.sum())
+        self._anchor_new(fr)
+        pending, self.pending, self.init_frame = self.pending, [], None
+        prev = k
+        for p in pending:  # frames between the two views: PnP on the new map
+            self._localise(p, keyframes=False, prev=prev)
+            if p.valid:
+                prev = p
+        self._record_speed(prev, fr)
+
+    def _wait(self, fr: _Frame) -> None:
+        self.pending.append(fr)
+        self._expire_pending()
+
+    # ---- tracking against the map ------------------------------------------------
+
+    def _localise(self, fr: _Frame, keyframes: bool = True, prev: _Frame | None = None) -> None:
+        prev = prev if prev is not None else self._prev_valid(fr)
+        vis = [(j, self.landmarks[int(i)]) for j, i in enumerate(fr.ids) if int(i) in self.landmarks]
+        # well-triangulated landmarks only, when there are enough: short-baseline depths are noisy
+        if len(vis) < MIN_INLIERS:
+            self._lost_map(fr, prev, f"{len(vis)} landmarks visible")
+            return
+        idx = np.array([j for j, _ in vis])
+        X = np.array([x for _, x in vis])
+        x = fr.xn[idx]
+        if fr.R_imu is not None and self.kf is not None and self.kf.R_imu is not None:
+            R = fr.R_imu
+            C, inl = centre_known_rotation(R, X, x, self.ransac)
+        else:
+            R, C, inl = pnp(X, x, prev, self.ransac)
+            if C is not None:
+                R, C, inl = self._refine_rotation(fr, R, C, inl, X, x)
+        if C is None or inl.sum() < MIN_INLIERS or inl.mean() < MIN_INLIER_RATIO:
+            if keyframes:
+                self._lost_map(fr, prev, f"PnP {int(inl.sum())} of {len(inl)} inliers")
+            else:
+                fr.valid = False
+            return
+        # a pause: motion since the previous frame is all rotation
+        if prev is not None and prev.valid and prev.segment == fr.segment:
+            ia, ib = self._common(prev, fr)
+            if len(ia) >= MIN_TRACKS:
+                R21 = R.T @ prev.R
+                if self._parallax_px(prev.xn[ia], fr.xn[ib], R21) < self.pause_px:
+                    C = prev.C.copy()
+        fr.R, fr.C, fr.valid, fr.quality = R, C, True, float(inl.mean())
+        if keyframes:  # outliers leave the map (a drifting track, a moving object); they may come back
+            for j in idx[~inl]:  # re-triangulated from a new anchor
+                self.landmarks.pop(int(fr.ids[j]), None)
+                self.anchors.pop(int(fr.ids[j]), None)
+        if keyframes:  # the map's typical distance, a scale prior for a map that replaces it
+            self.last_depth = float(np.median(np.linalg.norm(X[inl] - C, axis=1)))
+        if not keyframes:
+            return
+        if prev is not None and prev.valid:
+            self._record_speed(prev, fr)
+        ia, ib = self._common(self.kf, fr)
+        par = self._parallax_px(self.kf.xn[ia], fr.xn[ib], fr.R.T @ self.kf.R) if len(ia) else np.inf
+        if par > self.kf_px or inl.sum() < 0.5 * max(self.kf_visible, 1) or len(vis) < 0.5 * len(fr.ids):
+            self._keyframe(fr)
+
+    def _refine_rotation(self, fr, R, C, inl, X, x):
+        """Without IMU: PnP rotations couple with landmark depth errors (0.5 deg per frame on the
+        synthetic world); the essential matrix to the last keyframe from all common tracks
+        (``cv2.USAC_ACCURATE``: RANSAC with local optimisation) is about 5x closer. Its rotation is
+        taken when it agrees with PnP within ``E_AGREE_DEG`` (which rejects the wrong
+        decompositions of a near-zero baseline), then the centre is solved for that rotation."""
+        ref = self.kf
+        if ref is None or ref is fr or ref.R is None:
+            return R, C, inl
+        ia, ib = self._common(ref, fr)
+        if len(ia) < E_MIN_POINTS:
+            return R, C, inl
+        x1, x2 = ref.xn[ia], fr.xn[ib]
+        E, m = cv2.findEssentialMat(x1, x2, np.eye(3), method=cv2.USAC_ACCURATE, prob=0.999,
+                                    threshold=self.ransac)
+        if E is None or E.shape != (3, 3):
+            return R, C, inl
+        _, R21, _, _ = cv2.recoverPose(E, x1, x2, np.eye(3), mask=m.copy())
+        R_e = ref.R @ R21.T
+        d = R_e.T @ R
+        if np.degrees(np.arccos(np.clip((np.trace(d) - 1) / 2, -1, 1))) > E_AGREE_DEG:
+            return R, C, inl
+        C_e, inl_e = centre_known_rotation(R_e, X, x, self.ransac)
+        if C_e is None or inl_e.sum() < 0.8 * inl.sum():
+            return R, C, inl
+        return R_e, C_e, inl_e
+
+    def _lost_map(self, fr: _Frame, prev: _Frame | None, reason: str) -> None:
+        """Too few landmarks: with IMU rotation and a valid previous frame, start a new map from
+        here in the same segment (the centre carries over); otherwise a failure."""
+        if fr.R_imu is not None and prev is not None and prev.valid and prev is self.frames[-2]:
+            log.debug("VO frame at %.3f s: new map (%s); speed guess %.3g", fr.time, reason, self._speed_guess())
+            if self.speeds:
+                self.last_speed = self._speed_guess()
+            self.old_landmarks = self.landmarks
+            self.old_depth = self.last_depth
+            self.landmarks, self.anchors, self.kf, self.kf_visible = {}, {}, None, 0
+            self._start(fr)
+            return
+        self._fail(fr, reason)
+
+    def _scale_from_old_map(self, ids: np.ndarray, X: np.ndarray, C1: np.ndarray) -> float | None:
+        """Factor that brings a new map to the old one's scale: landmarks of both (median depth
+        ratio from the shared first view), else the old map's median landmark distance; None when
+        there was no old map (then the speed guess stands)."""
+        old, depth = self.old_landmarks, self.old_depth
+        self.old_landmarks, self.old_depth = {}, None
+        shared = [(old[int(i)], X[j]) for j, i in enumerate(ids) if int(i) in old]
+        new_d = np.linalg.norm(X - C1, axis=1)
+        if len(shared) >= MIN_SHARED:
+            r = [np.linalg.norm(a - C1) / max(np.linalg.norm(b - C1), 1e-12) for a, b in shared]
+            log.debug("new map scaled by %.3g from %d landmarks of the lost one", np.median(r), len(shared))
+            return float(np.median(r))
+        if depth is not None and len(new_d):
+            # two weak priors: the speed before (the baseline already assumed it) and the distance of
+            # the scene; a room has near and far parts, walking speed changes: split the difference
+            f = float(np.sqrt(depth / max(np.median(new_d), 1e-12)))
+            log.debug("new map scaled by %.3g (geometric mean of the speed and distance priors)", f)
+            return f
+        return None
+
+    def _speed_guess(self) -> float:
+        """A typical moving speed of this segment, for the baseline of a new map."""
+        v = np.asarray(self.speeds[-100:])
+        v = v[v > 0]
+        return float(np.percentile(v, 75)) if len(v) else self.last_speed
+
+    def _prev_valid(self, fr: _Frame) -> _Frame | None:
+        for f in reversed(self.frames):
+            if f is not fr and f.valid and f.segment == fr.segment:
+                return f
+        return None
+
+    def _record_speed(self, a: _Frame, b: _Frame) -> None:
+        dt = b.time - a.time
+        if dt > 0 and a.valid and b.valid:
+            v = float(np.linalg.norm(b.C - a.C)) / dt
+            if v > 0:
+                self.speeds.append(v)
+                self.speeds = self.speeds[-200:]
+
+    # ---- mapping -----------------------------------------------------------------
+
+    def _anchor_new(self, fr: _Frame) -> None:
+        for j, i in enumerate(fr.ids):
+            if int(i) not in self.anchors:
+                self.anchors[int(i)] = _Anchor(fr.xn[j], fr.R, fr.C, 0.0)
+
+    def _keyframe(self, fr: _Frame) -> None:
+        """Triangulate every track from its first keyframe observation; keep the widest angle."""
+        live = set(int(i) for i in fr.ids)
+        for gone in [i for i in self.anchors if i not in live]:
+            del self.anchors[gone]
+            self.landmarks.pop(gone, None)
+        js = [j for j, i in enumerate(fr.ids) if int(i) in self.anchors]
+        if js:
+            js = np.array(js)
+            anc = [self.anchors[int(fr.ids[j])] for j in js]
+            C1 = np.array([a.C for a in anc])
+            d1 = np.einsum("nij,nj->ni", np.array([a.R for a in anc]), bearing(np.array([a.xn for a in anc])))
+            d2 = bearing(fr.xn[js]) @ fr.R.T
+            X, s, u, ang = triangulate(C1, d1, fr.C[None, :], d2)
+            p2, z2 = project(fr.R, fr.C, X)
+            err2 = np.linalg.norm(p2 - fr.xn[js], axis=1)
+            ok = (s > 0) & (u > 0) & (ang >= MIN_ANGLE_DEG) & (err2 < self.ransac) & (z2 > 0)
+            for n, j in enumerate(js):
+                a = anc[n]
+                if ok[n] and ang[n] > a.angle:
+                    self.landmarks[int(fr.ids[j])] = X[n]
+                    a.angle = float(ang[n])
+        self._anchor_new(fr)
+        self.kf = fr
+        self.kf_visible = sum(1 for i in fr.ids if int(i) in self.landmarks)

@@ -1,0 +1,157 @@
+"""Geometry of the VO: bearings, triangulation, and the RANSAC solvers (known rotation or full PnP).
+
+Conventions: normalised image coordinates ``xn`` (undistorted, ``z = 1``), camera
+frame OpenCV (x right, y down, z forward), poses camera-to-world ``(R_wc, C)``.
+Thresholds ``thr`` are in normalised units (pixels / focal length).
+"""
+
+from __future__ import annotations
+
+import cv2
+import numpy as np
+
+__all__ = ["RANSAC_ITERS", "bearing", "triangulate", "project", "translation_known_rotation",
+           "centre_known_rotation", "pnp"]
+
+RANSAC_ITERS = 64
+
+
+def bearing(xn: np.ndarray) -> np.ndarray:
+    return np.concatenate([xn, np.ones((len(xn), 1))], axis=1)
+
+
+def triangulate(C1, d1, C2, d2):
+    """Midpoints of rays C1 + s d1 and C2 + u d2 (world): (n, 3) points, (n,) s, (n,) u, (n,) angle deg."""
+    d1 = d1 / np.linalg.norm(d1, axis=1, keepdims=True)
+    d2 = d2 / np.linalg.norm(d2, axis=1, keepdims=True)
+    w0 = C1 - C2
+    b = np.sum(d1 * d2, axis=1)
+    d = np.sum(d1 * w0, axis=1)
+    e = np.sum(d2 * w0, axis=1)
+    den = np.maximum(1.0 - b * b, 1e-12)
+    s = (b * e - d) / den
+    u = (e - b * d) / den
+    X = 0.5 * ((C1 + s[:, None] * d1) + (C2 + u[:, None] * d2))
+    angle = np.degrees(np.arccos(np.clip(b, -1.0, 1.0)))
+    return X, s, u, angle
+
+
+def project(R_wc, C, X):
+    """Normalised projections (n, 2) and depths (n,) of world points X in camera (R_wc, C)."""
+    Y = (X - C) @ R_wc  # = R_cw (X - C) for each row
+    z = Y[:, 2]
+    with np.errstate(divide="ignore", invalid="ignore"):
+        return Y[:, :2] / z[:, None], z
+
+
+def translation_known_rotation(x1, x2, R21, thr: float):
+    """Unit t21 with t . ((R21 x1) x x2) = 0 by 2-point RANSAC + least squares; sign by cheirality."""
+    a = np.cross(bearing(x1) @ R21.T, bearing(x2))
+    n = len(a)
+    if n < 2:
+        return None, np.zeros(n, bool)
+    rng = np.random.default_rng(n)
+    pairs = rng.integers(0, n, size=(RANSAC_ITERS * 2, 2))
+    pairs = pairs[pairs[:, 0] != pairs[:, 1]]
+    ts = np.cross(a[pairs[:, 0]], a[pairs[:, 1]])
+    nt = np.linalg.norm(ts, axis=1)
+    ts = ts[nt > 1e-12] / nt[nt > 1e-12, None]
+    best, best_inl = None, np.zeros(n, bool)
+    if len(ts):
+        inl_all = np.abs(ts @ a.T) < thr
+        h = int(np.argmax(inl_all.sum(axis=1)))
+        best, best_inl = ts[h], inl_all[h]
+    if best is None or best_inl.sum() < 3:
+        return None, best_inl
+    for _ in range(2):
+        _, _, vt = np.linalg.svd(a[best_inl])
+        best = vt[-1]
+        best_inl = np.abs(a @ best) < thr
+        if best_inl.sum() < 3:
+            return None, best_inl
+    # cheirality: points in front of both cameras with C1 = 0, C2 = -R21^T t
+    d1 = bearing(x1[best_inl])
+    d2 = bearing(x2[best_inl]) @ R21  # = R21^T x2 (rows)
+    _, s, u, _ = triangulate(np.zeros(3), d1, -R21.T @ best, d2)
+    if np.sum((s > 0) & (u > 0)) < np.sum((s < 0) & (u < 0)):
+        best = -best
+    return best, best_inl
+
+
+def centre_known_rotation(R_wc, X, x, thr: float):
+    """Camera centre from landmarks with a known rotation: c x (Y - c) = 0, 2-point RANSAC."""
+    Y = X @ R_wc  # R_cw X
+    n = len(Y)
+    u, v = x[:, 0], x[:, 1]
+    A = np.zeros((n, 2, 3))
+    A[:, 0, 0] = 1.0
+    A[:, 0, 2] = -u
+    A[:, 1, 1] = 1.0
+    A[:, 1, 2] = -v
+    b = np.stack([Y[:, 0] - u * Y[:, 2], Y[:, 1] - v * Y[:, 2]], axis=1)
+
+    def solve(sel, w=None):
+        As, bs = A[sel].reshape(-1, 3), b[sel].reshape(-1)
+        if w is not None:
+            ww = np.repeat(w, 2)
+            As, bs = As * ww[:, None], bs * ww
+        return np.linalg.lstsq(As, bs, rcond=None)[0]
+
+    def residual(c):
+        Z = Y - c
+        with np.errstate(divide="ignore", invalid="ignore"):
+            p = Z[:, :2] / Z[:, 2:3]
+        r = np.linalg.norm(p - x, axis=1)
+        return np.where(Z[:, 2] > 0, r, np.inf), Z[:, 2]
+
+    rng = np.random.default_rng(n)
+    # all hypotheses at once: two points, four equations, normal equations of 3 unknowns
+    pairs = np.sort(rng.integers(0, n, size=(RANSAC_ITERS, 2)), axis=1)
+    pairs = pairs[pairs[:, 0] != pairs[:, 1]]
+    As = A[pairs].reshape(len(pairs), 4, 3)
+    bs = b[pairs].reshape(len(pairs), 4)
+    AtA = np.einsum("hki,hkj->hij", As, As) + 1e-12 * np.eye(3)
+    Atb = np.einsum("hki,hk->hi", As, bs)
+    cs = np.linalg.solve(AtA, Atb[..., None])[..., 0]  # (H, 3)
+    Z = Y[None, :, :] - cs[:, None, :]
+    with np.errstate(divide="ignore", invalid="ignore"):
+        r = np.linalg.norm(Z[..., :2] / Z[..., 2:3] - x[None], axis=2)
+    inl_all = (r < thr) & (Z[..., 2] > 0)
+    best_inl = inl_all[int(np.argmax(inl_all.sum(axis=1)))] if len(pairs) else np.zeros(n, bool)
+    if best_inl.sum() < 3:
+        return None, best_inl
+    c = solve(best_inl)
+    for _ in range(3):  # reweight by 1/depth: algebraic -> reprojection error
+        r, z = residual(c)
+        inl = r < thr
+        if inl.sum() < 3:
+            return None, inl
+        c = solve(inl, 1.0 / np.maximum(z[inl], 1e-6))
+    inl = residual(c)[0] < thr
+    return R_wc @ c, inl
+
+
+def pnp(X, x, prev, thr: float):
+    """(R_wc, C, inlier mask) by cv2.solvePnPRansac (from ``prev``'s pose if valid) + LM refinement."""
+    guess = prev is not None and prev.valid
+    rvec = tvec = None
+    if guess:
+        R_cw = prev.R.T
+        rvec, _ = cv2.Rodrigues(R_cw)
+        tvec = (-R_cw @ prev.C).reshape(3, 1)
+    ok, rvec, tvec, inl = cv2.solvePnPRansac(X.reshape(-1, 1, 3), x.reshape(-1, 1, 2), np.eye(3), None,
+                                             rvec, tvec, useExtrinsicGuess=guess, iterationsCount=100,
+                                             reprojectionError=thr, confidence=0.999,
+                                             flags=cv2.SOLVEPNP_ITERATIVE)
+    mask = np.zeros(len(X), bool)
+    if not ok or inl is None or len(inl) < 4:
+        return None, None, mask
+    mask[inl.ravel()] = True
+    rvec, tvec = cv2.solvePnPRefineLM(X[mask].reshape(-1, 1, 3), x[mask].reshape(-1, 1, 2), np.eye(3), None,
+                                      rvec, tvec)
+    R_cw, _ = cv2.Rodrigues(rvec)
+    R_wc = R_cw.T
+    C = -R_wc @ tvec.ravel()
+    p, z = project(R_wc, C, X)
+    mask = (np.linalg.norm(p - x, axis=1) < thr) & (z > 0)
+    return R_wc, C, mask

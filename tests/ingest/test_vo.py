@@ -1,0 +1,186 @@
+"""Visual odometry: IMU axis convention, accuracy on a small synthetic recording, failures, mask, auto.
+
+Accuracy bounds: with IMU the benchmark's targets (median <= 3 deg, p90 <= 10,
+< 5 % invalid, scale <= 0.2; measured here 1.1 / 2.0 deg, 0 %, 0.013). Without
+IMU looser than the benchmark's 5 deg, because this recording is small (320x240,
+6 s, 13 moving steps) so that the tests stay fast: median <= 8 deg, invalid
+<= 10 %, scale <= 0.2 (measured 4.1 deg, 3 %, 0.047; p90 15.8 deg, not asserted).
+"""
+
+from __future__ import annotations
+
+import shutil
+
+import cv2
+import numpy as np
+import pyarrow.parquet as pq
+import pytest
+
+from playful.geometry import matrix_to_rotvec
+from playful.ingest import IngestConfig, ingest
+from playful.ingest import catalog as cat
+from playful.ingest.calibration import approximate_camera, load_calibration
+from playful.ingest.frame_telemetry import recording_telemetry
+from playful.ingest.poses import poses_at
+from playful.ingest.trajectories import read_trajectory
+from playful.ingest.vo import VisualOdometry, VOOptions, imu_rotation_source
+from playful.ingest.vo.metrics import pose_metrics
+from playful.synth import SynthConfig, synth
+
+
+@pytest.fixture(scope="module")
+def walk(tmp_path_factory):
+    """One 6 s play recording (seed 4: walks, turns and pauses), 320x240 at 10 fps."""
+    out = tmp_path_factory.mktemp("vo_walk")
+    synth(SynthConfig(out=out, kind="play", recordings=1, seconds=6, fps=10, size=(320, 240), workers=1,
+                      seed=4, env=("office",)))
+    return out / "office" / "GX010001.MP4"
+
+
+def ingest_vo(video, out, **options):
+    summary = ingest(IngestConfig(videos=video, out=out, fps=5, size=64, poses="vo", workers=1, **options))
+    (row,) = summary.rows
+    assert row["status"] == "ok", row["error"]
+    return row, pq.read_table(cat.frames_path(out, row["id"])).to_pydict()
+
+
+def metrics_of(video, frames):
+    T = np.tile(np.eye(4), (len(frames["time"]), 1, 1))
+    valid = np.array(frames["pose_valid"])
+    for i, p in enumerate(frames["pose"]):
+        if p is not None:
+            from playful.geometry import pose_from_tq
+
+            T[i] = pose_from_tq(np.array(p[:3]), np.array(p[3:]))
+    truth = poses_at(read_trajectory(video.with_suffix(".tum"), "tum"), times=np.array(frames["time"]),
+                     source_indices=np.array(frames["source_index"]))
+    return pose_metrics(T, valid, truth.T_wc, truth.valid)
+
+
+def angle_deg(R):
+    return np.degrees(np.linalg.norm(matrix_to_rotvec(R), axis=-1))
+
+
+def test_imu_rotation_convention_matches_the_true_camera(walk):
+    """CORI (conjugated, camera_axes) and integrated GYRO give the true camera-to-world rotation deltas."""
+    truth = read_trajectory(walk.with_suffix(".tum"), "tum")
+    joined = recording_telemetry([walk], [0.0])
+    R_true = truth.T_wc[:, :3, :3]
+    true_rel = np.einsum("ji,njk->nik", R_true[0], R_true)  # R_wc(0)^T R_wc(t)
+    assert angle_deg(true_rel).max() > 30  # the camera really turns
+    for name, j in (("CORI", joined), ("GYRO", type(joined)(joined.sources, joined.accel, joined.gyro, None,
+                                                              joined.gravity, joined.camera_model))):
+        rot = imu_rotation_source(j)
+        R = np.array([rot(t) for t in truth.times])
+        rel = np.einsum("ji,njk->nik", R[0], R)
+        err = angle_deg(np.einsum("nji,njk->nik", rel, true_rel))
+        assert err.max() < (0.5 if name == "CORI" else 2.0), name
+        # the other reading (CORI as camera-to-world, i.e. not conjugated) would be far off
+        wrong = np.transpose(rel, (0, 2, 1))  # CORI read unconjugated: the inverse delta
+        assert angle_deg(np.einsum("nji,njk->nik", wrong, true_rel)).max() > 5 * max(err.max(), 0.5), name
+
+
+def test_vo_with_imu_follows_the_true_motion(walk, tmp_path):
+    row, frames = ingest_vo(walk, tmp_path)
+    assert row["pose_source"] == "vo+imu"
+    m = metrics_of(walk, frames)
+    assert m["steps_moving"] >= 10
+    assert m["dir_median"] <= 3.0 and m["dir_p90"] <= 10.0, m
+    assert m["invalid"] < 0.05 and m["scale_median"] <= 0.2, m
+    quality = [q for q in frames["pose_quality"] if q is not None]
+    assert len(quality) == sum(frames["pose_valid"]) and all(0 <= q <= 1 for q in quality)
+
+
+def test_vo_without_imu_follows_the_true_motion(walk, tmp_path):
+    row, frames = ingest_vo(walk, tmp_path, vo_imu=False)
+    assert row["pose_source"] == "vo"
+    m = metrics_of(walk, frames)
+    assert m["dir_median"] <= 8.0 and m["invalid"] <= 0.1 and m["scale_median"] <= 0.2, m
+
+
+def test_vo_undistorts_a_wide_fisheye(tmp_path):
+    """150-degree equidistant fisheye (cv2.fisheye model, k1..k4): points undistorted before geometry."""
+    synth(SynthConfig(out=tmp_path / "v", kind="play", recordings=1, seconds=6, fps=10, size=(320, 240),
+                      workers=1, seed=4, env=("office",), fisheye=True, hfov=150))
+    video = tmp_path / "v" / "office" / "GX010001.MP4"
+    row, frames = ingest_vo(video, tmp_path / "cat")
+    m = metrics_of(video, frames)  # measured: 0.5 / 1.3 deg, 3 % invalid, scale 0.008
+    assert m["steps_moving"] >= 10 and m["dir_median"] <= 3.0 and m["dir_p90"] <= 10.0, m
+    assert m["invalid"] <= 0.1 and m["scale_median"] <= 0.2, m
+
+
+def test_auto_picks_vo_without_a_sidecar(walk, tmp_path):
+    videos = tmp_path / "videos"
+    videos.mkdir()
+    shutil.copy(walk, videos / walk.name)
+    shutil.copy(walk.with_suffix(".intrinsics.json"), videos / (walk.stem + ".intrinsics.json"))
+    summary = ingest(IngestConfig(videos=videos, out=tmp_path / "cat", fps=5, size=64, workers=1))
+    (row,) = summary.rows
+    assert row["status"] == "ok" and row["pose_source"] == "vo+imu" and row["poses_valid"] >= 27
+    shutil.copy(walk.with_suffix(".tum"), videos / (walk.stem + ".tum"))  # with a sidecar, auto takes it
+    summary = ingest(IngestConfig(videos=videos, out=tmp_path / "cat2", fps=5, size=64, workers=1))
+    assert summary.rows[0]["pose_source"] == "sidecar:tum"
+
+
+def textured(rng, w=320, h=240):
+    img = (rng.random((h // 4, w // 4)) * 255).astype(np.uint8)
+    return cv2.GaussianBlur(cv2.resize(img, (w * 2, h * 2), interpolation=cv2.INTER_NEAREST), (5, 5), 0)
+
+
+def test_blank_frames_are_invalid_and_vo_recovers(walk):
+    """A white wall in the middle of a recording: those frames invalid, never an exception, then valid again."""
+    cam = load_calibration(walk.with_suffix(".intrinsics.json"))
+    vo = VisualOdometry(cam, VOOptions())
+    big = textured(np.random.default_rng(0))
+    t = 0.0
+    for i in range(40):
+        if 15 <= i < 25:
+            frame = np.full((240, 320), 250, np.uint8)
+        else:
+            frame = np.ascontiguousarray(big[60:300, 40 + 3 * i:360 + 3 * i])  # slides sideways
+        vo.add(frame, t)
+        t += 0.1
+    track = vo.finish()
+    assert not track.valid[15:25].any()
+    assert track.valid[:15].mean() > 0.8 and track.valid[26:].mean() > 0.8
+    assert track.segment[30] != track.segment[5]  # after the failure, a new segment
+    T, valid, quality = track.at(track.times)
+    steps = valid[:-1] & valid[1:]
+    assert not np.any(steps & (track.segment[:-1] != track.segment[1:]))  # no action spans a failure
+    assert np.all(np.isnan(quality[~valid])) and np.all(quality[valid] >= 0)
+
+
+def test_no_feature_is_tracked_inside_the_grabber_mask():
+    cam = approximate_camera(320, 240)
+    vo = VisualOdometry(cam, VOOptions(mask=(0.25, 0.5, 0.75, 1.0)))
+    img = textured(np.random.default_rng(1))[:240, :320].copy()
+    vo.add(img, 0.0)
+    vo.add(np.roll(img, 2, axis=1), 0.1)
+    x, y = vo.pts[:, 0], vo.pts[:, 1]
+    assert len(x) > 50
+    assert not np.any((x >= 80) & (x < 240) & (y >= 120))
+    unmasked = VisualOdometry(cam, VOOptions(mask=None))
+    unmasked.add(img, 0.0)
+    assert np.any((unmasked.pts[:, 0] >= 80) & (unmasked.pts[:, 0] < 240) & (unmasked.pts[:, 1] >= 120))
+
+
+def test_real_stabilised_video_turns_with_cori_times_iori(gopro_dir, tmp_path):
+    """max-heromode.mp4 is stabilised: vision-only rotation deltas follow the image, CORI x IORI, not CORI."""
+    from playful.geometry import quat_slerp, quat_to_matrix, rotvec_to_matrix
+    from playful.ingest.frame_telemetry import sample
+    from playful.ingest.vo import image_orientation
+
+    video = tmp_path / "max-heromode.mp4"
+    shutil.copy(gopro_dir / "max-heromode.mp4", video)
+    row, frames = ingest_vo(video, tmp_path / "cat", vo_imu=False)
+    assert row["pose_source"] == "vo" and sum(frames["pose_valid"]) >= 0.9 * row["frames_kept"]
+    times = np.array(frames["time"])
+    joined = recording_telemetry([video], [0.0])
+    ok = np.array(frames["action_valid"], bool)[:-1]
+    vo = rotvec_to_matrix(np.array([r for r, v in zip(frames["rot_delta"][:-1], ok) if v]))
+    errors = {}
+    for name, stream in (("CORI", joined.orientation), ("image", image_orientation([video], [0.0], joined))):
+        R = quat_to_matrix(sample(stream, times, quat_slerp, width=4))
+        delta = np.einsum("nji,njk->nik", R[:-1], R[1:])[ok]
+        errors[name] = np.median(angle_deg(np.einsum("nji,njk->nik", vo, delta)))
+    assert errors["image"] < 0.3 and errors["CORI"] > 1.0, errors  # measured 0.10 and 1.6 deg
