@@ -23,8 +23,9 @@ FIELD_DOCS = {
     "time": "seconds from the recording start, from presentation timestamps",
     "pose": "`[tx, ty, tz, qx, qy, qz, qw]` camera-to-world `T_wc`, pose-file units; null when not valid",
     "pose_valid": "the pose is known",
-    "action": "translation of `inv(T_wc[t]) @ T_wc[t+1]` (next kept frame) in camera t, divided by the "
-              "recording's largest step (run-max); null when not valid",
+    "action": "translation of `inv(T_wc[t]) @ T_wc[t+1]` (next kept frame) in camera t, normalised per "
+              "recording (run-max: divided by a robust largest step, the 98th percentile of moving steps); "
+              "null when not valid",
     "raw_action": "the same translation, unnormalised, in pose-file units",
     "rot_delta": "rotation vector (radians) of the same relative pose",
     "action_valid": "this frame and the next kept frame both have valid poses",
@@ -51,8 +52,8 @@ CONVENTIONS = """\
   the synthetic world); rotations in radians; images are the catalog's JPEGs, not
   re-encoded, resized to `size` pixels on the short side.
 * Action of frame t: translation of `inv(T_wc[t]) @ T_wc[t+1]`, the next kept frame,
-  expressed in camera t's frame, computed from camera centres. `action` is divided
-  by the recording's largest step; `raw_action` is not.
+  expressed in camera t's frame, computed from camera centres. `action` is normalised
+  per recording (run-max: divided by the 98th percentile of its moving step lengths); `raw_action` is not.
 * Pairs: frame t is an anchor when frame t + offset is in the same selected segment;
   its `partner` is that frame's key and lies in the same shard (as a context copy
   where the recording continues in the next shard).
