@@ -80,7 +80,8 @@ def test_ingest_runs_reports_and_fails_on_bad_files(tmp_path):
 
 def test_ingest_bad_options_name_the_flag(tmp_path):
     for args, message in ((["--fps", "0"], "--fps"), (["--poses", "magic"], "auto, sidecar, none, vo"),
-                          (["--action-norm", "max"], "run-max, unit, none"), (["--poses", "vo"], "not available yet")):
+                          (["--action-norm", "max"], "run-max, unit, none"), (["--mask", "0.5,0.2"], "--mask"),
+                          (["--calib", str(tmp_path / "nope.json")], "--calib")):
         result = runner.invoke(app, ["ingest", str(tmp_path), *args])
         assert result.exit_code == 2 and message in " ".join(result.output.split()), result.output
     result = runner.invoke(app, ["ingest", str(tmp_path / "missing")])
@@ -99,7 +100,7 @@ def test_shard_verify_inspect_from_the_command_line(synth_catalog, tmp_path):
     assert summary["kind"] == "shards" and summary["splits"]["train"]["samples"] + summary["splits"]["val"]["samples"] == 160
     catalog = json.loads(runner.invoke(app, ["inspect", str(synth_catalog), "--json"]).stdout)
     assert catalog["kind"] == "catalog" and catalog["frames"] == 160 and catalog["ok"] == 4
-    assert catalog["action"]["max_norm"] == 1.0  # run-max normalisation
+    assert 1.0 <= catalog["action"]["max_norm"] < 1.5  # run-max: the 98th percentile step has norm 1
     again = runner.invoke(app, ["shard", str(synth_catalog), "--out", str(shards), "--fraction", "0.5"])
     assert again.exit_code == 2 and "overwrite" in again.output
     (shards / "train-000000.tar").write_bytes(b"garbage")
