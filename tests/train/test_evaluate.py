@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import json
 
+import cv2
+import numpy as np
 import pytest
 import torch
 import webdataset as wds
@@ -26,11 +28,12 @@ def reference_errors(run, shards, split):
     manifest = json.loads((shards / "manifest.json").read_text())
     urls = [str(shards / s["name"]) for s in manifest["shards"] if s["split"] == split]
     out = []
-    for sample in wds.WebDataset(urls, shardshuffle=False).decode("rgb8"):
-        meta = sample["json"]
+    for sample in wds.WebDataset(urls, shardshuffle=False):
+        meta = json.loads(sample["json"])
         if meta["is_context"] or not meta["action_valid"]:
             continue
-        image = torch.from_numpy(sample["jpg"].copy()).permute(2, 0, 1)[None]
+        rgb = cv2.cvtColor(cv2.imdecode(np.frombuffer(sample["jpg"], np.uint8), cv2.IMREAD_COLOR), cv2.COLOR_BGR2RGB)
+        image = torch.from_numpy(rgb).permute(2, 0, 1)[None]
         with torch.no_grad():
             pred = model.policy(center_view(image, 64))[0]
         out.append((meta["recording_name"], (pred - torch.tensor(meta["action"])).square()))
@@ -42,7 +45,7 @@ def test_eval_mse_matches_a_hand_computation(bc_run, play_shards):
     errors = reference_errors(bc_run, play_shards, "val")
     assert result.samples == len(errors) == 39  # 40 frames in the val recording; the last has no action
     expected = torch.stack([e for _, e in errors]).mean().item()
-    assert result.mse == pytest.approx(expected, rel=2e-2)  # JPEG decoders (OpenCV vs PIL) differ slightly
+    assert result.mse == pytest.approx(expected, rel=1e-4)
     assert sum(r["samples"] for r in result.recordings) == result.samples
     assert [r["recording"] for r in result.recordings] == sorted({name for name, _ in errors})
     assert -1 <= result.cosine <= 1 and 0 <= result.angle_deg <= 180
