@@ -309,13 +309,13 @@ def pipeline(args) -> None:
         for _ in range(args.rounds):
             results["pipeline"].append(timed_run(base, warmup=args.warmup, in_memory=False))
             results["in memory"].append(timed_run(base, warmup=args.warmup, in_memory=True))
-            if base.worker_count:  # the step alone may also have the cores the decoding workers had
+            if base.worker_count("cpu"):  # the step alone may also have the cores the decoding workers had
                 results["in memory, all cores"].append(
                     timed_run(dataclasses.replace(base, workers=0), warmup=args.warmup, in_memory=True))
         torch.set_num_threads(threads)
     pipe = statistics.median(results["pipeline"])
     print(f"{args.objective}, batch {args.batch}, {args.image_size[0]} px crops of {args.ingest_size} px frames, "
-          f"{base.worker_count} decoding worker(s), {os.cpu_count()} cores, {args.rounds} rounds x "
+          f"{base.worker_count('cpu')} decoding worker(s), {os.cpu_count()} cores, {args.rounds} rounds x "
           f"{args.steps - args.warmup - 1} timed steps")
     for name, values in results.items():
         if values:

@@ -233,7 +233,7 @@ def train(
     ema_base: float = typer.Option(0.996, help="BYOL target decay at step 0; rises along a cosine to 1."),
     split: str = typer.Option("train", help="Shard split to train on."),
     shuffle: int = typer.Option(1000, help="Sample shuffle buffer size (0: shard order)."),
-    workers: int = typer.Option(-1, help="DataLoader worker processes decoding shards; -1: min(4, cores - 1)."),
+    workers: int = typer.Option(-1, help="DataLoader worker processes decoding shards; -1: min(4, cores - 1) on CUDA, on the CPU 0 up to 2 cores, else 1."),
     device: str = typer.Option("auto", help="auto (CUDA if available), cpu or cuda."),
     precision: str = typer.Option("auto", help="auto (bf16 autocast on CUDA, fp32 on CPU), fp32 or bf16."),
     compile: bool = typer.Option(False, help="torch.compile the model (CUDA; slow to start)."),
@@ -319,7 +319,7 @@ def demo(
     batch_size: int = typer.Option(32, help="Batch size of pretraining and BC."),
     pretrain_steps: int = typer.Option(500, help="Pretraining steps per pretrained method."),
     bc_steps: int = typer.Option(400, help="BC steps per method."),
-    workers: int = typer.Option(-1, help="DataLoader workers; -1: min(4, cores - 1)."),
+    workers: int = typer.Option(-1, help="DataLoader workers; -1: by device (see play train --help)."),
     seed: int = typer.Option(0, help="Seed of the world, the splits and training."),
     overwrite: bool = typer.Option(False, help="Empty OUT first if it holds anything."),
 ) -> None:

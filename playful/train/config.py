@@ -13,6 +13,11 @@ PRECISIONS = ("auto", "fp32", "bf16")
 ACTION_SPACES = ("stored", "manifest")
 
 
+def available_cores() -> int:
+    """Cores this process may run on (the affinity mask where the OS has one)."""
+    return len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1)
+
+
 @dataclass(frozen=True)
 class TrainConfig:
     """Options of ``play train``; the CLI flags have the same names.
@@ -41,7 +46,7 @@ class TrainConfig:
     ema_base: float = 0.996
     split: str = "train"
     shuffle: int = 1000
-    workers: int = -1  # DataLoader processes; -1: min(4, cores - 1)
+    workers: int = -1  # DataLoader processes; -1: by device (worker_count)
     device: str = "auto"
     precision: str = "auto"
     compile: bool = False
@@ -93,9 +98,21 @@ class TrainConfig:
     def warmup(self) -> int:
         return self.warmup_steps if self.warmup_steps is not None else min(200, self.steps // 20)
 
-    @property
-    def worker_count(self) -> int:
-        return self.workers if self.workers >= 0 else max(0, min(4, (os.cpu_count() or 1) - 1))
+    def worker_count(self, device_type: str) -> int:
+        """DataLoader workers: ``workers``, or for -1 what suits the device.
+
+        On CUDA the cores only decode: min(4, cores - 1). On the CPU the cores also
+        compute, and a step costs far more than decoding its batch (about 20 ms of a
+        400 ms BYOL step at 112 px), so decoding stays in the training process on up to
+        2 cores (measured on 2 cores: 140 pairs/s, against 86 with a worker beside one
+        compute thread) and gets one worker beyond that.
+        """
+        if self.workers >= 0:
+            return self.workers
+        cores = available_cores()
+        if device_type == "cuda":
+            return max(0, min(4, cores - 1))
+        return 0 if cores <= 2 else 1
 
     def to_json_dict(self) -> dict:
         d = asdict(self)

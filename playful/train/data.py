@@ -91,7 +91,7 @@ def make_reader(config: TrainConfig, view: str, shards: ShardSet) -> readers.Sha
     return make(shards.urls(config.split), shuffle=config.shuffle, seed=config.seed, **extra)
 
 
-def batches(config: TrainConfig, view: str, shards: ShardSet, state: DataState, *,
+def batches(config: TrainConfig, view: str, shards: ShardSet, state: DataState, *, workers: int = 0,
             pin_memory: bool = False) -> Iterator[dict]:
     """Endless batches of ``config.batch_size`` from ``state`` on; ``state`` is advanced as batches are handed out.
 
@@ -100,7 +100,6 @@ def batches(config: TrainConfig, view: str, shards: ShardSet, state: DataState, 
     """
     reader = make_reader(config, view, shards)
     pipeline = reader.compose(wds.batched(config.batch_size, collation_fn=stack_batch, partial=False))
-    workers = config.worker_count
     loader = DataLoader(pipeline, batch_size=None, num_workers=workers, pin_memory=pin_memory,
                         prefetch_factor=4 if workers else None)
     for epoch in count(state.epoch):

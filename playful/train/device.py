@@ -17,6 +17,8 @@ import torch
 import torch.distributed as dist
 from torch import nn
 
+from playful.train.config import available_cores
+
 log = logging.getLogger(__name__)
 
 __all__ = ["Runtime", "pick_device", "setup_runtime"]
@@ -48,6 +50,7 @@ class Runtime:
     rank: int = 0
     world: int = 1
     compile: bool = False
+    workers: int = 0  # DataLoader workers per rank
 
     @property
     def is_main(self) -> bool:
@@ -104,8 +107,7 @@ def cpu_threads(world: int, workers: int) -> int:
     (batch 32, 64 px) took 1.42 s with 2 threads and 0.14 s with 1. Set
     OMP_NUM_THREADS to choose yourself.
     """
-    cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1)
-    return max(1, cores // max(1, world) - workers)
+    return max(1, available_cores() // max(1, world) - workers)
 
 
 def setup_runtime(config) -> Runtime:
@@ -121,8 +123,10 @@ def setup_runtime(config) -> Runtime:
         if not dist.is_initialized():
             dist.init_process_group("nccl" if device.type == "cuda" else "gloo")
         rank, world = dist.get_rank(), dist.get_world_size()
+    workers = config.worker_count(device.type)
     if device.type == "cpu" and "OMP_NUM_THREADS" not in os.environ:
-        torch.set_num_threads(cpu_threads(world, config.worker_count))
-    rt = Runtime(device, pick_dtype(config.precision, device), rank, world, config.compile)
-    log.info("training on %s, %s, rank %d of %d", device, rt.dtype or "fp32", rank, world)
+        torch.set_num_threads(cpu_threads(world, workers))
+    rt = Runtime(device, pick_dtype(config.precision, device), rank, world, config.compile, workers)
+    log.info("training on %s, %s, rank %d of %d, %d data workers, %d threads", device, rt.dtype or "fp32", rank,
+             world, workers, torch.get_num_threads())
     return rt

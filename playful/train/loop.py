@@ -115,7 +115,7 @@ def train(config: TrainConfig, *, on_step: Callable[[StepInfo], None] | None = N
 
     forward = rt.wrap(model)
     views = partial(augment, size=config.image_size, config=AugmentConfig())
-    stream = batches(config, objective.view, shards, state, pin_memory=rt.device.type == "cuda")
+    stream = batches(config, objective.view, shards, state, workers=rt.workers, pin_memory=rt.device.type == "cuda")
     start = logged_at = time.perf_counter()
     loss_value, speed, logged_step = math.nan, 0.0, step
     while step < config.steps:

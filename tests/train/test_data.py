@@ -38,10 +38,20 @@ def test_epochs_cover_the_split_once(play_shards):
 
 def test_workers_give_the_same_stream_on_restart(play_shards):
     shards = open_shards(play_shards)
-    cfg = config(play_shards, workers=1)
-    a = [b["key"] for b in islice(batches(cfg, "actions", shards, DataState()), 3)]
-    b = [b["key"] for b in islice(batches(cfg, "actions", shards, DataState()), 3)]
+    cfg = config(play_shards)
+    a = [b["key"] for b in islice(batches(cfg, "actions", shards, DataState(), workers=1), 3)]
+    b = [b["key"] for b in islice(batches(cfg, "actions", shards, DataState(), workers=1), 3)]
     assert a == b
+
+
+def test_default_workers_follow_the_device(monkeypatch):
+    from playful.train import config as config_module
+
+    monkeypatch.setattr(config_module, "available_cores", lambda: 2)
+    assert TrainConfig().worker_count("cpu") == 0 and TrainConfig().worker_count("cuda") == 1
+    monkeypatch.setattr(config_module, "available_cores", lambda: 16)
+    assert TrainConfig().worker_count("cpu") == 1 and TrainConfig().worker_count("cuda") == 4
+    assert TrainConfig(workers=3).worker_count("cpu") == 3
 
 
 def test_stack_batch_resizes_frames_of_another_size():
