@@ -9,8 +9,10 @@ RANK / WORLD_SIZE / LOCAL_RANK; without them this is a single process.
 from __future__ import annotations
 
 import contextlib
+import ctypes
 import logging
 import os
+import sys
 from dataclasses import dataclass
 
 import torch
@@ -110,6 +112,25 @@ def cpu_threads(world: int, workers: int) -> int:
     return max(1, available_cores() // max(1, world) - workers)
 
 
+def keep_freed_memory() -> bool:
+    """Ask glibc to serve large blocks from its heap and keep freed memory (Linux only; no-op elsewhere).
+
+    Every step builds a fresh batch of tens of MB and drops the last. By default glibc
+    maps each such block anew and unmaps it on free, so every step page-faults its
+    batch in again: on 2 cores that cost the streamed BYOL step ~10% (145 -> 160
+    pairs/s at 112 px once memory is kept). The price is that the process keeps its
+    peak heap until it exits, which a training run does anyway.
+    """
+    if sys.platform != "linux":
+        return False
+    try:
+        libc = ctypes.CDLL("libc.so.6")
+        M_TRIM_THRESHOLD, M_MMAP_THRESHOLD, INT_MAX = -1, -3, 2**31 - 1  # mallopt takes C ints
+        return bool(libc.mallopt(M_MMAP_THRESHOLD, 1 << 30)) and bool(libc.mallopt(M_TRIM_THRESHOLD, INT_MAX))
+    except (OSError, AttributeError):  # not glibc (musl, ...): keep its defaults
+        return False
+
+
 def setup_runtime(config) -> Runtime:
     """Pick device and precision; join the process group when launched by torchrun."""
     device = pick_device(config.device)
@@ -126,6 +147,7 @@ def setup_runtime(config) -> Runtime:
     workers = config.worker_count(device.type)
     if device.type == "cpu" and "OMP_NUM_THREADS" not in os.environ:
         torch.set_num_threads(cpu_threads(world, workers))
+    keep_freed_memory()
     rt = Runtime(device, pick_dtype(config.precision, device), rank, world, config.compile, workers)
     log.info("training on %s, %s, rank %d of %d, %d data workers, %d threads", device, rt.dtype or "fp32", rank,
              world, workers, torch.get_num_threads())
