@@ -32,7 +32,7 @@ from playful.train.config import TrainConfig
 from playful.train.data import DataState, batches, open_shards
 from playful.train.device import Runtime, setup_runtime
 from playful.train.objectives import BYOL, ema_rate, get_objective
-from playful.train.run_dir import prepare_run, write_metrics
+from playful.train.run_dir import check_run, prepare_run, write_metrics
 
 log = logging.getLogger(__name__)
 
@@ -109,6 +109,8 @@ def train(config: TrainConfig, *, on_step: Callable[[StepInfo], None] | None = N
         state, step, init = DataState(**saved["data"]), int(saved["step"]), saved.get("init", init)
         log.info("resuming %s at step %d", config.out, step)
     resumed_from = step
+    check_run(config, resuming=resumed_from > 0)  # on every rank: all refuse together, none waits
+    rt.barrier()  # before rank 0 writes the folder the others have just checked
     if rt.is_main:
         prepare_run(config, shards, init=init, resuming=resumed_from > 0)
     rt.barrier()

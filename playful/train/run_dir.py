@@ -21,19 +21,29 @@ from playful.train.config import TrainConfig
 
 log = logging.getLogger(__name__)
 
-__all__ = ["CONFIG_FILE", "METRICS_FILE", "prepare_run", "read_metrics", "write_metrics"]
+__all__ = ["CONFIG_FILE", "METRICS_FILE", "check_run", "prepare_run", "read_metrics", "write_metrics"]
 
 CONFIG_FILE, METRICS_FILE = "config.json", "metrics.jsonl"
 _RUN_FILES = (CONFIG_FILE, METRICS_FILE, CHECKPOINT, "encoder.pt", "policy.pt")
 
 
-def prepare_run(config: TrainConfig, shards, *, init: str, resuming: bool) -> None:
-    """Create or reuse ``config.out``; refuse a finished or other run there unless --resume or --overwrite."""
+def check_run(config: TrainConfig, *, resuming: bool) -> list[str]:
+    """The run files already in ``config.out``; ValueError when they may not be replaced or continued.
+
+    Read-only, so every DDP rank can call it and fail alike instead of waiting for rank 0.
+    """
     out = config.out
     existing = [n for n in _RUN_FILES if (out / n).exists()]
     if existing and not (resuming or config.overwrite):
         hint = "--resume to continue it" if (out / CHECKPOINT).exists() else "another --out"
         raise ValueError(f"{out} already holds a run ({', '.join(existing)}); pass {hint}, or --overwrite")
+    return existing
+
+
+def prepare_run(config: TrainConfig, shards, *, init: str, resuming: bool) -> None:
+    """Create or reuse ``config.out``; refuse a finished or other run there unless --resume or --overwrite."""
+    out = config.out
+    existing = check_run(config, resuming=resuming)
     if config.overwrite and not resuming:
         for name in existing:
             (out / name).unlink()

@@ -52,3 +52,24 @@ def test_two_ranks_read_disjoint_shards_and_end_with_identical_weights(play_shar
     rows = [json.loads(line) for line in (tmp_path / "run" / "metrics.jsonl").read_text().splitlines()]
     assert [r["step"] for r in rows] == [1, 2, 3]  # rank 0 alone writes the run
     assert (tmp_path / "run" / "encoder.pt").exists()
+
+
+def _refused_rank(rank: int, world: int, port: int, shards: str, out: str, report: str) -> None:
+    os.environ.update(RANK=str(rank), LOCAL_RANK=str(rank), WORLD_SIZE=str(world), MASTER_ADDR="127.0.0.1",
+                      MASTER_PORT=str(port))
+    from playful.train import train
+
+    try:
+        train(TrainConfig(shards=shards, out=out, objective="ae", steps=1, batch_size=8, image_size=64, workers=0))
+    except ValueError as exn:
+        (Path(report) / f"error-{rank}.txt").write_text(str(exn))
+
+
+def test_every_rank_refuses_an_existing_run_instead_of_waiting(play_shards, tmp_path):
+    run = tmp_path / "run"
+    run.mkdir()
+    (run / "config.json").write_text("{}")
+    mp.start_processes(_refused_rank, args=(2, _free_port(), str(play_shards), str(run), str(tmp_path)), nprocs=2,
+                       join=True, start_method="spawn")  # returns: nobody is left at a barrier
+    for rank in range(2):
+        assert "already holds a run" in (tmp_path / f"error-{rank}.txt").read_text()
