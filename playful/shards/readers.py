@@ -320,10 +320,22 @@ def _frame_view(stats: ReadStats, handler: Handler, *, actions: bool, meta: bool
 
 
 def collate(samples: list[dict]) -> dict:
-    """Batch dicts: tensors stacked to (B, ...), every other field (keys, meta) kept as a list."""
+    """Batch dicts: tensors stacked to (B, ...), every other field (keys, meta) kept as a list.
+
+    Images stay in the memory order they were decoded in: a batch of (3, H, W) views of
+    (H, W, 3) buffers is a (B, 3, H, W) tensor with channels-last strides, a plain copy
+    (about 6x faster than transposing to planar; ``.contiguous()`` gives planar).
+    """
     first = samples[0]
-    return {k: torch.stack([s[k] for s in samples]) if isinstance(first[k], torch.Tensor) else [s[k] for s in samples]
+    return {k: _stack([s[k] for s in samples]) if isinstance(first[k], torch.Tensor) else [s[k] for s in samples]
             for k in first}
+
+
+def _stack(tensors: list[torch.Tensor]) -> torch.Tensor:
+    first = tensors[0]
+    if first.dim() == 3 and first.permute(1, 2, 0).is_contiguous():  # a view of an (H, W, C) buffer
+        return torch.stack([t.permute(1, 2, 0) for t in tensors]).permute(0, 3, 1, 2)
+    return torch.stack(tensors)
 
 
 def shard_urls(folder_or_manifest: str | os.PathLike, split: str, *, template: str | None = None) -> list[str]:

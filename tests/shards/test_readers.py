@@ -343,3 +343,13 @@ def test_resampled_over_unreadable_shards_gives_up(tmp_path):
     junk.write_bytes(b"\0" * 10)
     with pytest.raises(ShardError, match="no readable sample"):
         next(iter(frames(str(junk), resampled=True, handler=lambda exn: True)))
+
+
+def test_collate_keeps_decoded_images_channels_last_with_the_same_values():
+    hwc = [torch.randint(0, 256, (4, 5, 3), dtype=torch.uint8) for _ in range(3)]
+    batch = collate([{"key": str(i), "image": t.permute(2, 0, 1)} for i, t in enumerate(hwc)])
+    assert batch["image"].shape == (3, 3, 4, 5) and batch["key"] == ["0", "1", "2"]
+    assert batch["image"].is_contiguous(memory_format=torch.channels_last)
+    assert torch.equal(batch["image"], torch.stack([t.permute(2, 0, 1).contiguous() for t in hwc]))
+    planar = collate([{"image": torch.zeros(3, 4, 5)}, {"image": torch.ones(3, 4, 5)}])["image"]
+    assert planar.is_contiguous() and planar[1].eq(1).all()  # other tensors stack as they are
