@@ -112,7 +112,7 @@ def train(config: TrainConfig, *, on_step: Callable[[StepInfo], None] | None = N
     check_run(config, resuming=resumed_from > 0)  # on every rank: all refuse together, none waits
     rt.barrier()  # before rank 0 writes the folder the others have just checked
     if rt.is_main:
-        prepare_run(config, shards, init=init, resuming=resumed_from > 0)
+        prepare_run(config, shards, init=init, resumed_from=resumed_from)
     rt.barrier()
 
     forward = rt.wrap(model)

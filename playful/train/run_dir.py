@@ -40,9 +40,13 @@ def check_run(config: TrainConfig, *, resuming: bool) -> list[str]:
     return existing
 
 
-def prepare_run(config: TrainConfig, shards, *, init: str, resuming: bool) -> None:
-    """Create or reuse ``config.out``; refuse a finished or other run there unless --resume or --overwrite."""
+def prepare_run(config: TrainConfig, shards, *, init: str, resumed_from: int) -> None:
+    """Create or reuse ``config.out``; refuse a finished or other run there unless --resume or --overwrite.
+
+    ``resumed_from`` is the step of the checkpoint being continued (0: a new run).
+    """
     out = config.out
+    resuming = resumed_from > 0
     existing = check_run(config, resuming=resuming)
     if config.overwrite and not resuming:
         for name in existing:
@@ -50,17 +54,11 @@ def prepare_run(config: TrainConfig, shards, *, init: str, resuming: bool) -> No
         shutil.rmtree(out / "tensorboard", ignore_errors=True)
     out.mkdir(parents=True, exist_ok=True)
     if resuming:
-        _truncate_metrics(out, _checkpoint_step(out))
+        _truncate_metrics(out, resumed_from)
     write_json_atomic(out / CONFIG_FILE, {
         "software_version": __version__, "config": config.to_json_dict(), "init": init,
         "shards": {"folder": str(shards.folder), "manifest_sha256": shards.fingerprint, "offset": shards.offset,
                    "action_mean": shards.action_mean, "action_std": shards.action_std}})
-
-
-def _checkpoint_step(out: Path) -> int:
-    from playful.train.checkpoint import load_state_file
-
-    return int(load_state_file(out / CHECKPOINT, "checkpoint").get("step", 0))
 
 
 def _truncate_metrics(out: Path, step: int) -> None:
