@@ -156,12 +156,12 @@ def test_no_feature_is_tracked_inside_the_grabber_mask():
     img = textured(np.random.default_rng(1))[:240, :320].copy()
     vo.add(img, 0.0)
     vo.add(np.roll(img, 2, axis=1), 0.1)
-    x, y = vo.pts[:, 0], vo.pts[:, 1]
+    x, y = vo.tracker.pts[:, 0], vo.tracker.pts[:, 1]
     assert len(x) > 50
     assert not np.any((x >= 80) & (x < 240) & (y >= 120))
     unmasked = VisualOdometry(cam, VOOptions(mask=None))
     unmasked.add(img, 0.0)
-    assert np.any((unmasked.pts[:, 0] >= 80) & (unmasked.pts[:, 0] < 240) & (unmasked.pts[:, 1] >= 120))
+    assert np.any((unmasked.tracker.pts[:, 0] >= 80) & (unmasked.tracker.pts[:, 0] < 240) & (unmasked.tracker.pts[:, 1] >= 120))
 
 
 def test_real_stabilised_video_turns_with_cori_times_iori(gopro_dir, tmp_path):

@@ -2,7 +2,7 @@
 
 Pipeline, per tracked frame (grayscale, at ``VOOptions.track_size`` on the short side):
 
-1. **Tracking**: KLT (``cv2.calcOpticalFlowPyrLK``) with a forward-backward check
+1. **Tracking** (``tracker``): KLT (``cv2.calcOpticalFlowPyrLK``) with a forward-backward check
    (``FB_MAX_PX``); new corners (``cv2.goodFeaturesToTrack``) when fewer than
    ``REPLENISH`` x ``max_features`` survive. Nothing is detected or kept inside the
    grabber mask (fractions ``x0, y0, x1, y1`` of the frame, ``DEFAULT_MASK``: the
@@ -57,7 +57,7 @@ Monocular scale is unknown: VO positions are in arbitrary units (the first
 baseline), so actions are normalised per recording (``run-max``, a robust
 maximum). ``quality`` is the PnP (or two-view) inlier ratio of each frame.
 
-Modules: ``odometry`` (the state machine), ``solvers`` (triangulation, RANSAC
+Modules: ``tracker`` (KLT feature tracks), ``odometry`` (the state machine), ``solvers`` (triangulation, RANSAC
 solvers), ``imu`` (rotations from the gpmd track), ``mask`` (the ``--mask``
 option), ``metrics`` (accuracy against ground truth, for benchmarks and tests).
 Accuracy and cost: ``benchmarks/vo.py``.

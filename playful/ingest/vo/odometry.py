@@ -1,7 +1,7 @@
-"""The VO state machine: tracking, initialisation, localisation against the map, keyframes, failures.
+"""The VO state machine: initialisation, localisation against the map, keyframes, failures.
 
 See ``playful.ingest.vo`` for the method. Constants below are pixels: noise-like
-ones (``FB_MAX_PX``, ``RANSAC_PX``) at a 240-pixel short side, scaled with the
+ones (``RANSAC_PX``) at a 240-pixel short side, scaled with the
 tracking image; parallax thresholds (``INIT_PX``, ``KEYFRAME_PX``, ``STILL_PX``,
 ``PAUSE_PX``) at a focal length of ``REFERENCE_FOCAL`` pixels, scaled with the
 focal length, so that they stand for the same angle on a wide fisheye.
@@ -25,14 +25,13 @@ from playful.ingest.vo.solvers import (
     translation_known_rotation,
     triangulate,
 )
+from playful.ingest.vo.tracker import Tracker
 
 log = logging.getLogger("playful.ingest.vo")
 
 __all__ = ["VOOptions", "VOTrack", "VisualOdometry"]
 
 REFERENCE_FOCAL = 160.0  # px: parallax thresholds below hold for this focal length (90 deg over 320 px)
-FB_MAX_PX = 1.0        # forward-backward KLT error, pixels at tracking size
-REPLENISH = 0.5        # detect new corners when fewer than this fraction of max_features survive
 MIN_TRACKS = 15        # fewer tracked points: failure
 MIN_INLIERS = 12       # fewer PnP / two-view inliers: failure
 MIN_INLIER_RATIO = 0.3
@@ -132,14 +131,8 @@ class VisualOdometry:
         self.init_px = (INIT_PX if self.imu is not None else INIT_PX_NO_IMU) * g
         self.kf_px, self.pause_px, self.still_px = KEYFRAME_PX * g, PAUSE_PX * g, STILL_PX * g
         self.ransac = RANSAC_PX * s * self.px
-        self.min_dist = max(5, int(round(8 * s)))
+        self.tracker = Tracker(camera, options.mask, options.max_features)
         self.frames: list[_Frame] = []
-        self.prev_gray = None
-        self.pts = np.zeros((0, 2), np.float32)
-        self.ids = np.zeros(0, np.int64)
-        self.vel = np.zeros((0, 2))
-        self.next_id = 0
-        self.mask_img = self._mask_image()
         self.R0_imu_inv = None
         self.segment = 0
         self._reset_map()
@@ -150,65 +143,6 @@ class VisualOdometry:
         self.maps = 0
         self.speeds: list[float] = []  # |dC| / dt of valid steps of the current segment
         self.last_speed = 1.0
-
-    # ---- tracking ----------------------------------------------------------------
-
-    def _mask_image(self) -> np.ndarray:
-        m = np.full((self.cam.height, self.cam.width), 255, np.uint8)
-        if self.opt.mask is not None:
-            x0, y0, x1, y1 = self.opt.mask
-            m[int(y0 * self.cam.height):int(np.ceil(y1 * self.cam.height)),
-              int(x0 * self.cam.width):int(np.ceil(x1 * self.cam.width))] = 0
-        return m
-
-    def _in_mask(self, pts: np.ndarray) -> np.ndarray:
-        x = np.clip(pts[:, 0].round().astype(int), 0, self.cam.width - 1)
-        y = np.clip(pts[:, 1].round().astype(int), 0, self.cam.height - 1)
-        inside = (pts[:, 0] >= 0) & (pts[:, 1] >= 0) & (pts[:, 0] <= self.cam.width - 1) & \
-            (pts[:, 1] <= self.cam.height - 1)
-        return inside & (self.mask_img[y, x] > 0)
-
-    def _predict(self, R21: np.ndarray | None) -> np.ndarray:
-        """Where the points should be: the IMU rotation if known, else each track's last velocity."""
-        if R21 is not None:
-            y = bearing(self.cam.normalise(self.pts)) @ R21.T
-            ok = y[:, 2] > 0.05
-            pred = self.pts + self.vel
-            if ok.any():
-                pred[ok] = self.cam.project(y[ok, :2] / y[ok, 2:3])
-            return pred.astype(np.float32)
-        return (self.pts + self.vel).astype(np.float32)
-
-    def _track(self, gray: np.ndarray, R21: np.ndarray | None = None) -> None:
-        if self.prev_gray is not None and len(self.pts):
-            p0 = self.pts.reshape(-1, 1, 2)
-            guess = self._predict(R21).reshape(-1, 1, 2)
-            lk = dict(winSize=(15, 15), maxLevel=3, flags=cv2.OPTFLOW_USE_INITIAL_FLOW,
-                      criteria=(cv2.TERM_CRITERIA_EPS | cv2.TERM_CRITERIA_COUNT, 20, 0.03))
-            p1, st, _ = cv2.calcOpticalFlowPyrLK(self.prev_gray, gray, p0, guess.copy(), **lk)
-            p0r, st2, _ = cv2.calcOpticalFlowPyrLK(gray, self.prev_gray, p1, p0.copy(), **lk)
-            fb = np.linalg.norm((p0r - p0).reshape(-1, 2), axis=1)
-            p1 = p1.reshape(-1, 2)
-            ok = (st.ravel() == 1) & (st2.ravel() == 1) & (fb < FB_MAX_PX) & self._in_mask(p1)
-            vel = p1 - self.pts
-            self.pts, self.ids, self.vel = p1[ok].astype(np.float32), self.ids[ok], vel[ok]
-        else:
-            self.pts, self.ids = np.zeros((0, 2), np.float32), np.zeros(0, np.int64)
-            self.vel = np.zeros((0, 2))
-        if len(self.pts) < REPLENISH * self.opt.max_features:
-            mask = self.mask_img.copy()
-            for x, y in self.pts:
-                cv2.circle(mask, (int(x), int(y)), self.min_dist, 0, -1)
-            new = cv2.goodFeaturesToTrack(gray, self.opt.max_features - len(self.pts), 0.005, self.min_dist,
-                                          mask=mask, blockSize=5)
-            if new is not None:
-                new = new.reshape(-1, 2).astype(np.float32)
-                self.pts = np.concatenate([self.pts, new])
-                v0 = np.median(self.vel, axis=0) if len(self.vel) else np.zeros(2)
-                self.vel = np.concatenate([self.vel, np.tile(v0, (len(new), 1))])
-                self.ids = np.concatenate([self.ids, np.arange(self.next_id, self.next_id + len(new))])
-                self.next_id += len(new)
-        self.prev_gray = gray
 
     # ---- public ------------------------------------------------------------------
 
@@ -223,8 +157,8 @@ class VisualOdometry:
                     self.R0_imu_inv = R.T
                 R_imu = self.R0_imu_inv @ R
         last = self.frames[-1].R_imu if self.frames else None
-        self._track(gray, None if R_imu is None or last is None else R_imu.T @ last)
-        fr = _Frame(float(time), self.ids.copy(), self.cam.normalise(self.pts), R_imu, segment=self.segment)
+        ids, pts = self.tracker.track(gray, None if R_imu is None or last is None else R_imu.T @ last)
+        fr = _Frame(float(time), ids, self.cam.normalise(pts), R_imu, segment=self.segment)
         self.frames.append(fr)
         try:
             self._step(fr)
