@@ -2,9 +2,10 @@
 
 Accuracy bounds: with IMU the benchmark's targets (median <= 3 deg, p90 <= 10,
 < 5 % invalid, scale <= 0.2; measured here 1.1 / 2.0 deg, 0 %, 0.013). Without
-IMU looser than the benchmark's 5 deg, because this recording is small (320x240,
-6 s, 13 moving steps) so that the tests stay fast: median <= 8 deg, invalid
-<= 10 %, scale <= 0.2 (measured 4.1 deg, 3 %, 0.047; p90 15.8 deg, not asserted).
+IMU also the benchmark's targets (median <= 5 deg, p90 <= 10, < 5 % invalid, scale
+<= 0.2; measured 2.7 / 5.9 deg, 3.3 % (1 of 30 kept frames), 0.025; before the
+bundle adjustment 4.1 / 15.8 deg). The recording is small (320x240, 6 s, 13 moving
+steps, so that the tests stay fast): its p90 is the second-worst step.
 """
 
 from __future__ import annotations
@@ -95,9 +96,36 @@ def test_vo_without_imu_follows_the_true_motion(walk, tmp_path):
     row, frames = ingest_vo(walk, tmp_path, vo_imu=False)
     assert row["pose_source"] == "vo"
     m = metrics_of(walk, frames)
-    assert m["dir_median"] <= 8.0 and m["invalid"] <= 0.1 and m["scale_median"] <= 0.2, m
+    assert m["steps_moving"] >= 10
+    assert m["dir_median"] <= 5.0 and m["dir_p90"] <= 10.0, m
+    assert m["invalid"] < 0.05 and m["scale_median"] <= 0.2, m
 
 
+def test_bundle_adjustment_recovers_perturbed_poses_and_points():
+    """Noise-free views of a random scene: perturbed poses and points return to the truth (two poses
+    fixed: the gauge, scale included); a track that jumps about (8 px) is left with its error."""
+    from playful.ingest.vo.bundle import bundle_adjust, rotvec_to_matrix
+    from playful.ingest.vo.solvers import project
+
+    rng = np.random.default_rng(0)
+    n, m = 8, 60
+    X = rng.uniform([-2, -1, 3], [2, 1, 6], (m, 3))
+    C = np.stack([np.linspace(0, 0.7, n), np.zeros(n), np.linspace(0, 0.3, n)], axis=1)
+    R = rotvec_to_matrix(np.stack([np.zeros(n), np.linspace(0, 0.2, n), np.zeros(n)], axis=1))
+    cam, pt = np.meshgrid(np.arange(n), np.arange(m), indexing="ij")
+    cam, pt = cam.ravel(), pt.ravel()
+    obs = np.concatenate([project(R[i], C[i], X)[0] for i in range(n)])
+    bad = pt == 5
+    obs[bad] += rng.choice([-0.05, 0.05], (n, 2))
+    free = np.ones(n, bool)
+    free[:2] = False
+    R0 = R @ rotvec_to_matrix(rng.normal(0, 0.01, (n, 3)))
+    C0 = C + rng.normal(0, 0.02, (n, 3))
+    R0[~free], C0[~free] = R[~free], C[~free]
+    X0 = X + rng.normal(0, 0.05, (m, 3))
+    Rb, Cb, Xb, err = bundle_adjust(R0, C0, X0, cam, pt, obs, free, f=160.0, iterations=10)
+    assert np.abs(Cb - C).max() < 2e-3 and angle_deg(np.einsum("nji,njk->nik", Rb, R)).max() < 0.05
+    assert np.median(err[~bad]) < 0.05 and np.median(err[bad]) > 3.0
 def test_vo_undistorts_a_wide_fisheye(tmp_path):
     """150-degree equidistant fisheye (cv2.fisheye model, k1..k4): points undistorted before geometry."""
     synth(SynthConfig(out=tmp_path / "v", kind="play", recordings=1, seconds=6, fps=10, size=(320, 240),

@@ -29,10 +29,15 @@ Pipeline, per tracked frame (grayscale, at ``VOOptions.track_size`` on the short
    Inliers are triangulated into landmarks; the frames in between get PnP poses
    on the new map. Frames whose motion a pure rotation explains (the IMU's, or
    without IMU the nearest rotation to a homography) keep the first frame's
-   centre: a camera that only turns makes zero steps, not noise.
+   centre: a camera that only turns makes zero steps, not noise. Without IMU, a
+   frame whose motion that rotation explains to within ``INIT_PX_NO_IMU`` never
+   starts a map: the essential matrix is then near-degenerate, and a map built on
+   its noise would misdirect the actions that follow.
 4. **Tracking against the map**: every later frame's camera centre by RANSAC PnP
    on the visible landmarks (with known rotation: a linear 2-point problem,
-   reweighted to reprojection error; otherwise ``cv2.solvePnPRansac`` + LM).
+   reweighted to reprojection error; otherwise ``cv2.solvePnPRansac`` + LM, which
+   keeps the map down to ``MIN_LANDMARKS_NO_IMU`` inliers: without IMU a lost map
+   is a failure, and the refinement (7.) repairs the weaker poses).
    Outliers leave the map (a drifting track, a moving object) and may be
    triangulated again. Keyframes when the compensated parallax to the last
    keyframe exceeds ``KEYFRAME_PX`` or too few landmarks remain; at a keyframe
@@ -49,16 +54,32 @@ Pipeline, per tracked frame (grayscale, at ``VOOptions.track_size`` on the short
    **Failures** (too few tracks or inliers: blur, a white wall; without IMU, a
    lost map): the frame gets ``valid = False``, VO re-initialises in a new
    segment, and frames of different segments never form a valid action
-   (:meth:`VOTrack.at`). An initialisation that cannot succeed for
+   (:meth:`VOTrack.at`). Without IMU the new segment's first map still takes its
+   scale from the old one as a replaced map does (actions are normalised per
+   recording, so segments should agree in scale). An initialisation whose first
+   view's tracks are gone starts again, without IMU from the latest waiting frame a
+   rotation placed that still shares tracks with the current one (a fresh first
+   view would carry the last rotation into the turn). An initialisation that cannot succeed for
    ``INIT_TIMEOUT_S`` restarts; its waiting frames stay invalid unless a rotation
    explained their motion. Nothing here raises for bad video.
+7. **Refinement** (no IMU; ``bundle``): at :meth:`VisualOdometry.finish` the whole
+   recording is known, so every segment's poses and landmarks (those seen at least
+   ``BA_MIN_VIEWS`` times) are refined together by bundle adjustment (robust
+   reprojection error, Levenberg-Marquardt with the points eliminated), in
+   overlapping windows of ``BA_WINDOW`` poses, each holding the first
+   ``BA_OVERLAP`` where the window before left them (pose and scale carry on; the
+   cost stays linear in the recording's length). Vision-only
+   rotations are the weak part of the per-frame solvers (a 0.1 deg error turns a
+   2 cm step at 1 m into a 5 deg direction error); the joint solution shares every
+   frame's evidence. With IMU rotations the per-frame solution already meets the
+   accuracy targets, so the refinement is skipped there (it would cost time only).
 
 Monocular scale is unknown: VO positions are in arbitrary units (the first
 baseline), so actions are normalised per recording (``run-max``, a robust
 maximum). ``quality`` is the PnP (or two-view) inlier ratio of each frame.
 
 Modules: ``tracker`` (KLT feature tracks), ``odometry`` (the state machine), ``solvers`` (triangulation, RANSAC
-solvers), ``imu`` (rotations from the gpmd track), ``mask`` (the ``--mask``
+solvers), ``bundle`` (bundle adjustment), ``imu`` (rotations from the gpmd track), ``mask`` (the ``--mask``
 option), ``metrics`` (accuracy against ground truth, for benchmarks and tests).
 Accuracy and cost: ``benchmarks/vo.py``.
 """

@@ -16,6 +16,7 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
+from playful.ingest.vo.bundle import bundle_adjust
 from playful.ingest.vo.mask import DEFAULT_MASK
 from playful.ingest.vo.solvers import (
     bearing,
@@ -35,6 +36,8 @@ REFERENCE_FOCAL = 160.0  # px: parallax thresholds below hold for this focal len
 MIN_TRACKS = 15        # fewer tracked points: failure
 MIN_INLIERS = 12       # fewer PnP / two-view inliers: failure
 MIN_INLIER_RATIO = 0.3
+MIN_LANDMARKS_NO_IMU = 8  # PnP inliers that keep the map without IMU: losing it there is a failure (a new
+                          # segment, invalid frames), and the bundle adjustment repairs weaker poses
 INIT_PX = 6.0          # compensated parallax (px at 240 px short side) that starts a map (IMU rotation)
 INIT_PX_NO_IMU = 10.0  # the same for the essential matrix, which needs a wider baseline
 KEYFRAME_PX = 5.0      # compensated parallax to the last keyframe that makes a new one
@@ -45,6 +48,10 @@ MIN_ANGLE_DEG = 1.0    # triangulation angle for a landmark
 E_MIN_POINTS = 30      # common tracks for the essential-matrix rotation (no IMU)
 E_AGREE_DEG = 3.0      # ... and its largest disagreement with PnP
 MIN_SHARED = 5         # landmarks of a lost map seen again that fix a new map's scale
+BA_MIN_VIEWS = 3       # observations of a landmark that enter the bundle adjustment
+BA_WINDOW = 60         # poses per bundle adjustment (a segment is refined in overlapping windows)
+BA_OVERLAP = 15        # ... of which the first are held from the window before
+BA_HUBER_PX = 0.5      # px where the bundle adjustment's loss turns linear: about twice the KLT noise
 INIT_TIMEOUT_S = 3.0   # pending frames of an initialisation that never succeeds become invalid
 
 
@@ -131,6 +138,7 @@ class VisualOdometry:
         self.init_px = (INIT_PX if self.imu is not None else INIT_PX_NO_IMU) * g
         self.kf_px, self.pause_px, self.still_px = KEYFRAME_PX * g, PAUSE_PX * g, STILL_PX * g
         self.ransac = RANSAC_PX * s * self.px
+        self.min_landmarks = MIN_INLIERS if self.imu is not None else MIN_LANDMARKS_NO_IMU
         self.tracker = Tracker(camera, options.mask, options.max_features)
         self.frames: list[_Frame] = []
         self.R0_imu_inv = None
@@ -143,6 +151,8 @@ class VisualOdometry:
         self.maps = 0
         self.speeds: list[float] = []  # |dC| / dt of valid steps of the current segment
         self.last_speed = 1.0
+        self.points: dict[tuple[int, int], np.ndarray] = {}  # (map, track id) -> latest landmark
+        self.map_first: dict[int, _Frame] = {}  # map -> its first view
 
     # ---- public ------------------------------------------------------------------
 
@@ -168,6 +178,8 @@ class VisualOdometry:
 
     def finish(self) -> VOTrack:
         self._expire_pending(force=True)
+        if self.imu is None:
+            self._refine_offline()
         n = len(self.frames)
         T = np.tile(np.eye(4), (n, 1, 1))
         valid = np.zeros(n, bool)
@@ -202,6 +214,10 @@ class VisualOdometry:
             self.last_speed = self._speed_guess()
         self.speeds = []
         self.segment += 1  # poses after a failure are not comparable with those before
+        if self.imu is None and self.landmarks:
+            # ... except in scale, which actions are normalised by per recording: the next map
+            # takes it from landmarks seen again or the scene's distance, as a replaced map does
+            self.old_landmarks, self.old_depth = self.landmarks, self.last_depth
         self._reset_map()
 
     def _expire_pending(self, force: bool = False) -> None:
@@ -269,9 +285,20 @@ class VisualOdometry:
             return
         k = self.init_frame
         ia, ib = self._common(k, fr)
-        if len(ia) < MIN_TRACKS:  # the first frame's tracks are gone: start again here
+        if len(ia) < MIN_TRACKS:  # the first frame's tracks are gone: start again
+            pending = list(self.pending)
             self._expire_pending(force=True)
-            self._start(fr)
+            # without IMU, from the latest waiting frame a rotation placed that still shares tracks
+            # with this one: a fresh first view here would keep the last rotation, not this frame's
+            roll = None
+            if fr.R_imu is None:
+                roll = next((q for q in reversed(pending) if q.valid and q.segment == fr.segment
+                             and len(self._common(q, fr)[0]) >= MIN_TRACKS), None)
+            if roll is None:
+                self._start(fr)
+                return
+            self.init_frame, self.pending = roll, []
+            self._initialise(fr)
             return
         x1, x2 = k.xn[ia], fr.xn[ib]
         support = len(ia) / max(len(fr.ids), 1)
@@ -299,7 +326,9 @@ class VisualOdometry:
                     self._rotation_only(fr, Rh, support)
                     return
                 fr.R_rel = Rh if par < self.init_px else None
-            if raw < self.init_px:
+            if raw < self.init_px or fr.R_rel is not None:
+                # a rotation that explains the motion to within INIT_PX leaves the essential matrix
+                # near-degenerate: its rotation and direction are then noise, and so would the map be
                 self._wait(fr)
                 return
             E, m = cv2.findEssentialMat(x1, x2, np.eye(3), method=cv2.RANSAC, prob=0.999, threshold=self.ransac)
@@ -344,6 +373,7 @@ class VisualOdometry:
                 fr.C = C2
         for j in np.flatnonzero(good):
             self.landmarks[int(ids[j])] = X[j]
+            self.points[(self.maps, int(ids[j]))] = X[j]
         for j, i in enumerate(ia):
             self.anchors[int(k.ids[i])] = _Anchor(k.xn[i], R1, C1, 0.0)
         for j in np.flatnonzero(good):
@@ -351,6 +381,7 @@ class VisualOdometry:
         k.valid, k.quality = True, float(inl.mean())
         fr.valid, fr.quality = True, float(inl.mean())
         self.kf, self.kf_visible = fr, int(good.sum())
+        self.map_first[self.maps] = k
         self._anchor_new(fr)
         pending, self.pending, self.init_frame = self.pending, [], None
         prev = k
@@ -370,7 +401,7 @@ class VisualOdometry:
         prev = prev if prev is not None else self._prev_valid(fr)
         vis = [(j, self.landmarks[int(i)]) for j, i in enumerate(fr.ids) if int(i) in self.landmarks]
         # well-triangulated landmarks only, when there are enough: short-baseline depths are noisy
-        if len(vis) < MIN_INLIERS:
+        if len(vis) < self.min_landmarks:
             self._lost_map(fr, prev, f"{len(vis)} landmarks visible")
             return
         idx = np.array([j for j, _ in vis])
@@ -383,7 +414,7 @@ class VisualOdometry:
             R, C, inl = pnp(X, x, prev, self.ransac)
             if C is not None:
                 R, C, inl = self._refine_rotation(fr, R, C, inl, X, x)
-        if C is None or inl.sum() < MIN_INLIERS or inl.mean() < MIN_INLIER_RATIO:
+        if C is None or inl.sum() < self.min_landmarks or inl.mean() < MIN_INLIER_RATIO:
             if keyframes:
                 self._lost_map(fr, prev, f"PnP {int(inl.sum())} of {len(inl)} inliers")
             else:
@@ -521,7 +552,88 @@ class VisualOdometry:
                 a = anc[n]
                 if ok[n] and ang[n] > a.angle:
                     self.landmarks[int(fr.ids[j])] = X[n]
+                    self.points[(self.maps, int(fr.ids[j]))] = X[n]
                     a.angle = float(ang[n])
         self._anchor_new(fr)
         self.kf = fr
         self.kf_visible = sum(1 for i in fr.ids if int(i) in self.landmarks)
+
+    # ---- offline refinement --------------------------------------------------------
+
+    def _refine_offline(self) -> None:
+        """Without IMU: bundle adjustment of every segment's poses and landmarks (the whole
+        recording is known at ``finish``), so that rotations and depths share the evidence of
+        all frames that see a point instead of one frame's PnP.
+
+        Landmarks are keyed by map: a track triangulated again by a later map of the segment is
+        another point (the maps' coordinates agree only as well as the replacement's scale
+        guess). Each frame observes its own map's landmarks, a map's first view also those of
+        the map before, which links them. Only landmarks seen ``BA_MIN_VIEWS`` times and poses
+        that see ``MIN_INLIERS`` of them take part; the others keep their poses."""
+        first = {id(k): m for m, k in self.map_first.items()}
+        current = -1
+        frame_maps: list[tuple[int, ...]] = []
+        for f in self.frames:
+            if id(f) in first:
+                new = first[id(f)]
+                frame_maps.append((current, new) if current >= 0 else (new,))
+                current = new
+            else:
+                frame_maps.append((current,))
+        for seg in sorted({f.segment for f in self.frames if f.valid}):
+            sel = [i for i, f in enumerate(self.frames) if f.valid and f.segment == seg and f.R is not None]
+            # windows of BA_WINDOW poses, each holding the last BA_OVERLAP of the one before (their
+            # pose and scale carry on): the cost stays linear in the recording's length
+            start = 0
+            while len(sel) - start >= 3:
+                win = sel[start:start + BA_WINDOW]
+                self._adjust(win, frame_maps, held=0 if start == 0 else BA_OVERLAP)
+                if start + BA_WINDOW >= len(sel):
+                    break
+                start += BA_WINDOW - BA_OVERLAP
+
+    def _adjust(self, sel: list[int], frame_maps: list[tuple[int, ...]], held: int) -> None:
+        """Bundle adjustment of the frames ``sel`` (indices), the first ``held`` of them fixed (at
+        least the first that sees enough landmarks), and the landmarks they see."""
+        cam, pt, obs, pid = [], [], [], {}
+        for c, i in enumerate(sel):
+            f = self.frames[i]
+            for m in frame_maps[i]:
+                for j, t in enumerate(f.ids):
+                    key = (m, int(t))
+                    if key in self.points:
+                        cam.append(c)
+                        pt.append(pid.setdefault(key, len(pid)))
+                        obs.append(f.xn[j])
+        if len(obs) < 3 * MIN_INLIERS:
+            return
+        cam, pt, obs = np.array(cam), np.array(pt), np.array(obs)
+        # points seen once or twice constrain little; poses seeing few points stay as they are
+        keep = np.bincount(pt, minlength=len(pid))[pt] >= BA_MIN_VIEWS
+        cam, pt, obs = cam[keep], pt[keep], obs[keep]
+        if len(obs) < 3 * MIN_INLIERS:
+            return
+        keys = list(pid)
+        used, pt = np.unique(pt, return_inverse=True)
+        X = np.array([self.points[keys[u]] for u in used])
+        sees = np.bincount(cam, minlength=len(sel)) >= MIN_INLIERS
+        free = sees.copy()
+        free[:held] = False
+        if free.sum() < 2:
+            return
+        if not sees[:held].any():
+            free[np.argmax(free)] = False  # the gauge: the first pose the points hold stays
+        frs = [self.frames[i] for i in sel]
+        R = np.array([f.R for f in frs])
+        C = np.array([f.C for f in frs])
+        try:
+            R, C, X, _ = bundle_adjust(R, C, X, cam, pt, obs, free, self.f, huber_px=BA_HUBER_PX)
+        except (ValueError, np.linalg.LinAlgError) as e:  # a degenerate problem: keep the poses
+            log.debug("VO bundle adjustment at %.2f s failed: %s", frs[0].time, e)
+            return
+        if not (np.isfinite(R).all() and np.isfinite(C).all() and np.isfinite(X).all()):
+            return
+        for i, f in enumerate(frs):
+            f.R, f.C = R[i], C[i]
+        for u, x in zip(used, X):
+            self.points[keys[u]] = x

@@ -1,0 +1,152 @@
+"""Bundle adjustment: camera poses and landmarks refined together by robust reprojection error.
+
+Used without IMU, where rotations come from vision: a PnP or two-view rotation
+error of a tenth of a degree turns a 2 cm step at 1 m into a 5 degree direction
+error, and per-frame solvers cannot share evidence across frames. Solving poses
+and points jointly over many frames averages those errors out.
+
+Poses are camera-to-world ``(R_wc, C)``, perturbed on the right (``R_wc exp([w])``);
+observations are normalised image coordinates; residuals are in pixels (``f``)
+with a Huber loss (iteratively reweighted), so a drifting track costs linearly,
+not quadratically. Levenberg-Marquardt with analytic Jacobians, re-linearised at
+each accepted step; the points are eliminated (Schur complement of their 3x3
+blocks, ``scipy.sparse`` products), leaving a dense system in the free poses.
+(``scipy.optimize.least_squares`` with LSMR converged too slowly on these
+problems, its sparse direct solve on the full system was slower.)
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+__all__ = ["bundle_adjust", "rotvec_to_matrix"]
+
+
+def rotvec_to_matrix(w: np.ndarray) -> np.ndarray:
+    """(n, 3) rotation vectors to (n, 3, 3) matrices (Rodrigues)."""
+    th = np.linalg.norm(w, axis=1)
+    k = w / np.maximum(th, 1e-12)[:, None]
+    K = np.zeros((len(w), 3, 3))
+    K[:, 0, 1], K[:, 0, 2], K[:, 1, 0] = -k[:, 2], k[:, 1], k[:, 2]
+    K[:, 1, 2], K[:, 2, 0], K[:, 2, 1] = -k[:, 0], -k[:, 1], k[:, 0]
+    s, c = np.sin(th)[:, None, None], np.cos(th)[:, None, None]
+    return np.eye(3)[None] + s * K + (1 - c) * (K @ K)
+
+
+def bundle_adjust(R: np.ndarray, C: np.ndarray, X: np.ndarray, cam: np.ndarray, pt: np.ndarray,
+                  obs: np.ndarray, free: np.ndarray, f: float, huber_px: float = 1.0,
+                  iterations: int = 5) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Refine (n, 3, 3) rotations R, (n, 3) centres C of the poses where ``free`` and all (m, 3)
+    points X from observations ``obs[k]`` (normalised) of point ``pt[k]`` in camera ``cam[k]``.
+
+    Poses not free fix the gauge (at least one must be fixed; the scale is left where the
+    damped steps keep it). At most ``iterations`` accepted steps. Returns (R, C, X,
+    per-observation pixel error).
+    """
+    from scipy.sparse import csr_matrix
+
+    n, m, k = len(R), len(X), len(obs)
+    fi = np.flatnonzero(free)
+    slot = np.full(n, -1)
+    slot[fi] = np.arange(len(fi))
+    nf = len(fi)
+    cs = slot[cam]  # pose slot of each observation (-1: fixed)
+    has = cs >= 0
+
+    def unpack(p):
+        w, c = p[:3 * nf].reshape(nf, 3), p[3 * nf:6 * nf].reshape(nf, 3)
+        Rn, Cn = R.copy(), C.copy()
+        Rn[fi] = R[fi] @ rotvec_to_matrix(w)
+        Cn[fi] = C[fi] + c
+        return Rn, Cn, X + p[6 * nf:].reshape(m, 3)
+
+    def camera_points(p):
+        Rn, Cn, Xn = unpack(p)
+        Rk = Rn[cam]
+        Y = np.einsum("kji,kj->ki", Rk, Xn[pt] - Cn[cam])  # R_cw (X - C)
+        z = np.maximum(Y[:, 2], 1e-6)  # behind the camera: a large, finite residual
+        return Rk, Y, z
+
+    def fun(p):
+        _, Y, z = camera_points(p)
+        return ((Y[:, :2] / z[:, None] - obs) * f).ravel()
+
+    def blocks(p):
+        """Per-observation Jacobians: (k, 2, 6) of the pose (w, C), (k, 2, 3) of the point."""
+        Rk, Y, z = camera_points(p)
+        P = np.zeros((k, 2, 3))  # d projection / d Y, in pixels
+        P[:, 0, 0] = P[:, 1, 1] = f / z
+        P[:, 0, 2] = -f * Y[:, 0] / z ** 2
+        P[:, 1, 2] = -f * Y[:, 1] / z ** 2
+        Yx = np.zeros((k, 3, 3))  # dY/dw = [Y]x for R_wc exp([w])
+        Yx[:, 0, 1], Yx[:, 0, 2], Yx[:, 1, 0] = -Y[:, 2], Y[:, 1], Y[:, 2]
+        Yx[:, 1, 2], Yx[:, 2, 0], Yx[:, 2, 1] = -Y[:, 0], -Y[:, 1], Y[:, 0]
+        PR = P @ np.transpose(Rk, (0, 2, 1))
+        return np.concatenate([P @ Yx, -PR], axis=2), PR
+
+    def cost(r):  # Huber, on each observation's pixel error
+        e = np.linalg.norm(r.reshape(k, 2), axis=1)
+        return float(np.sum(np.where(e <= huber_px, 0.5 * e ** 2, huber_px * (e - 0.5 * huber_px))))
+
+    # Levenberg-Marquardt, iteratively reweighted for Huber; the points are eliminated (Schur
+    # complement, 3x3 blocks), leaving a dense system of the free poses' 6 parameters each
+    p = np.zeros(6 * nf + 3 * m)
+    r = fun(p)
+    c0 = cost(r)
+    lam = 1e-3
+    ho = np.flatnonzero(has)
+    for _ in range(iterations):
+        A, B = blocks(p)
+        A = A[ho]
+        e = np.linalg.norm(r.reshape(k, 2), axis=1)
+        wt = np.where(e <= huber_px, 1.0, huber_px / np.maximum(e, 1e-12))[:, None, None]
+        rk = r.reshape(k, 2, 1)
+        Bt = np.transpose(B, (0, 2, 1))
+        V = np.zeros((m, 3, 3))
+        np.add.at(V, pt, Bt @ (wt * B))
+        gl = np.zeros((m, 3))
+        np.add.at(gl, pt, (Bt @ (wt * rk))[..., 0])
+        At = np.transpose(A, (0, 2, 1))
+        U = np.zeros((nf, 6, 6))
+        np.add.at(U, cs[ho], At @ (wt[ho] * A))
+        gp = np.zeros((nf, 6))
+        np.add.at(gp, cs[ho], (At @ (wt[ho] * rk[ho]))[..., 0])
+        Wk = At @ (wt[ho] * B[ho])  # (h, 6, 3) pose-point coupling of each observation
+        rows = (6 * cs[ho][:, None, None] + np.arange(6)[None, :, None]).repeat(3, axis=2)
+        cols = (3 * pt[ho][:, None, None] + np.arange(3)[None, None, :]).repeat(6, axis=1)
+        W = csr_matrix((Wk.ravel(), (rows.ravel(), cols.ravel())), shape=(6 * nf, 3 * m))
+        dU = np.einsum("nii->ni", U)
+        dV = np.einsum("mii->mi", V)
+        bi = (6 * np.arange(nf)[:, None, None] + np.arange(6)[None, :, None]).repeat(6, axis=2)
+        improved = False
+        for _ in range(6):
+            Vi = np.linalg.inv(V + (lam * np.maximum(dV, 1e-9))[:, :, None] * np.eye(3) + 1e-9 * np.eye(3))
+            WVi = csr_matrix(((Wk @ Vi[pt[ho]]).ravel(), (rows.ravel(), cols.ravel())), shape=(6 * nf, 3 * m))
+            S = -(WVi @ W.T).toarray()
+            S[bi, np.transpose(bi, (0, 2, 1))] += U + (lam * np.maximum(dU, 1e-9))[:, :, None] * np.eye(6) \
+                + 1e-9 * np.eye(6)
+            rhs = -gp.ravel() + WVi @ gl.ravel()
+            try:
+                dp = np.linalg.solve(S, rhs)
+            except np.linalg.LinAlgError:
+                lam *= 10
+                continue
+            dl = np.einsum("mij,mj->mi", Vi, -gl - (W.T @ dp).reshape(m, 3))
+            step = np.concatenate([dp.reshape(nf, 6)[:, :3].ravel(), dp.reshape(nf, 6)[:, 3:].ravel(), dl.ravel()])
+            if not np.isfinite(step).all():
+                lam *= 10
+                continue
+            r1 = fun(p + step)
+            c1 = cost(r1)
+            if c1 < c0:
+                R, C, X = unpack(p + step)  # re-linearise here: the Jacobian is exact at w = 0
+                r, improved = r1, True
+                lam = max(lam / 3, 1e-6)
+                rel = (c0 - c1) / max(c0, 1e-12)
+                c0 = c1
+                break
+            lam *= 10
+        if not improved or rel < 1e-4:
+            break
+    err = np.linalg.norm(r.reshape(k, 2), axis=1)
+    return R, C, X, err
