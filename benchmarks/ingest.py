@@ -16,7 +16,9 @@ in one pass vs full-size BGR + cv2.INTER_AREA) and the peak RSS of a subprocess
 running ``kept_frames`` on a short and a 2x longer file. Targets: >= 0.9x
 decode-only, >= 1.2x with skipping on B-frame video; memory flat in length, < 1.5 GB.
 Then the whole ``play ingest`` of each file (Parquet included) against decode-only,
-its peak memory for the short and the long file, and two recordings with one
+and with ``--poses vo`` against without (target: VO adds at most 50 %; these test
+videos have no gpmd track, so it is vision-only VO; ``benchmarks/vo.py`` times
+the IMU-aided mode on synthetic and real GoPro files), its peak memory for the short and the long file, and two recordings with one
 worker against two.
 """
 
@@ -168,8 +170,8 @@ def peak_rss_mb(path: Path, skip_nonref: bool = True) -> float:
 
 
 def ingest_run(files: list[Path], *, workers: int, fps: float = 5, size: int = 256,
-               decode_threads: int = 0) -> tuple[float, int]:
-    """(seconds, kept frames) of a whole ``play ingest`` (decode, select, resize, JPEG, Parquet)."""
+               decode_threads: int = 0, poses: str = "auto") -> tuple[float, int, str]:
+    """(seconds, kept frames, pose source) of a whole ``play ingest`` (decode, select, resize, JPEG, Parquet)."""
     from playful.ingest import IngestConfig, ingest
 
     with tempfile.TemporaryDirectory() as tmp:
@@ -179,10 +181,10 @@ def ingest_run(files: list[Path], *, workers: int, fps: float = 5, size: int = 2
             os.link(f, videos / f.name)  # same bytes, no copy
         start = time.perf_counter()
         summary = ingest(IngestConfig(videos=videos, out=Path(tmp) / "catalog", fps=fps, size=size, workers=workers,
-                                      decode_threads=decode_threads))
+                                      decode_threads=decode_threads, poses=poses))
         seconds = time.perf_counter() - start
     assert not summary.failed, summary.failed
-    return seconds, summary.frames
+    return seconds, summary.frames, ",".join(sorted({str(r.get("pose_source")) for r in summary.rows}))
 
 
 def ingest_peak_rss_mb(path: Path) -> float:
@@ -197,20 +199,24 @@ def ingest_peak_rss_mb(path: Path) -> float:
     return int(out.stdout.split()[-1]) / 1024
 
 
-def report_ingest(path: Path, base: FileTiming) -> float:
-    seconds, kept = ingest_run([path], workers=1)
+def report_ingest(path: Path, base: FileTiming, repeats: int) -> tuple[float, float]:
+    """Whole ingest without poses against decode-only, then with visual odometry against without."""
+    seconds, kept, _ = min(ingest_run([path], workers=1, poses="none") for _ in range(repeats))
     ratio = (base.frames / seconds) / base.fps
     print(f"  whole ingest {base.frames / seconds:7.1f} frames/s  ({kept} kept, Parquet written, {seconds:.2f} s)"
           f"  ratio {ratio:.2f}x")
-    return ratio
+    vo_seconds, _, source = min(ingest_run([path], workers=1, poses="vo") for _ in range(repeats))
+    print(f"  with --poses vo ({source}) {vo_seconds:.2f} s: {vo_seconds / seconds:.2f}x the ingest without poses"
+          f" (target <= 1.5x)")
+    return ratio, vo_seconds / seconds
 
 
 def report_workers(seconds_long: float) -> None:
     """Two recordings of (almost) equal length: one worker vs two."""
     a, b = make_video("h264", seconds_long), make_video("h264", seconds_long + 1 / 30)
-    one, _ = ingest_run([a, b], workers=1)
-    one_thread, _ = ingest_run([a, b], workers=1, decode_threads=1)
-    two, _ = ingest_run([a, b], workers=2)  # each worker decodes with cores / 2 threads
+    one, *_ = ingest_run([a, b], workers=1, poses="none")
+    one_thread, *_ = ingest_run([a, b], workers=1, decode_threads=1, poses="none")
+    two, *_ = ingest_run([a, b], workers=2, poses="none")  # each worker decodes with cores / 2 threads
     print(f"two recordings: 1 worker {one:.2f} s, 1 worker with 1 decoder thread {one_thread:.2f} s, "
           f"2 workers {two:.2f} s")
     print(f"  2 workers vs 1 worker: {one / two:.2f}x (decoding is already threaded within one worker); "
@@ -231,7 +237,8 @@ def report_file(path: Path, repeats: int) -> dict:
         print(f"  {mode:12s} {t.fps:7.1f} frames/s  ({t.frames} frames, {t.kept} kept, {t.seconds:.2f} s)"
               f"  ratio {t.fps / base.fps:.2f}x")
     ratios = {mode: round(t.fps / base.fps, 3) for mode, t in rows.items()}
-    ratios["whole ingest"] = round(report_ingest(path, base), 3)
+    whole, vo = report_ingest(path, base, repeats)
+    ratios["whole ingest"], ratios["vo / no poses"] = round(whole, 3), round(vo, 3)
     return ratios
 
 

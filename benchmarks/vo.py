@@ -154,7 +154,8 @@ def speed(files: list[Path], tmp: Path) -> None:
         videos.mkdir()
         shutil.copy(f, videos / f.name)
         t_none = min(run_ingest(videos, tmp / "speed_none", poses="none")[2] for _ in range(2))
-        row, _, t_vo = run_ingest(videos, tmp / "speed_vo", poses="vo")
+        runs = [run_ingest(videos, tmp / "speed_vo", poses="vo") for _ in range(2)]
+        row, t_vo = runs[0][0], min(r[2] for r in runs)
         print(f"\nspeed {f.name}: ingest {t_vo:.2f} s with VO ({row['pose_source']}, {row['poses_valid']} of "
               f"{row['frames_kept']} kept frames posed) vs {t_none:.2f} s without = {t_vo / t_none:.2f}x (target <= 1.5x)")
 
@@ -172,18 +173,22 @@ def main() -> None:
     root = args.videos or tmp / "videos"
     make_videos(root, args.recordings, args.seconds, args.seed)
     results: dict = {}
+    times: dict = {}  # (kind, imu) -> [seconds with VO, seconds without]
     for kind in ("play", "push"):
         for video in sorted((root / kind).rglob("GX01*.MP4")):
-            _, _, t_none = run_ingest(video, tmp / "c_none", poses="none")
+            t_none = min(run_ingest(video, tmp / "c_none", poses="none")[2] for _ in range(2))
             for use_imu in (True, False):
                 row, frames, t_vo = run_ingest(video, tmp / "c_vo", poses="vo", vo_imu=use_imu)
                 m = evaluate(video, frames)
                 results.setdefault((kind, use_imu), []).append(m)
+                tv = times.setdefault((kind, use_imu), [0.0, 0.0])
+                tv[0], tv[1] = tv[0] + t_vo, tv[1] + t_none
                 print(f"{kind:4s} {video.parent.name}/{video.name} {'IMU   ' if use_imu else 'no IMU'} {fmt(m)} | "
                       f"ingest {t_vo:.2f} s vs {t_none:.2f} s without VO = {t_vo / t_none:.2f}x", flush=True)
     print("\npooled over recordings (targets: median <= 3 deg IMU / 5 no IMU, p90 <= 10, invalid < 5 %, scale <= 0.2)")
     for (kind, use_imu), ms in results.items():
-        print(f"  {kind:4s} {'IMU   ' if use_imu else 'no IMU'} {pooled(ms)}")
+        t_vo, t_none = times[kind, use_imu]
+        print(f"  {kind:4s} {'IMU   ' if use_imu else 'no IMU'} {pooled(ms)} | ingest {t_vo / t_none:.2f}x without VO")
     heromode(tmp)
     speed(args.speed_files, tmp)
     shutil.rmtree(tmp, ignore_errors=True)

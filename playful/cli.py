@@ -96,6 +96,9 @@ def ingest(
     poses: str = typer.Option("auto", help="Pose source: auto (sidecar if present, else vo), sidecar, vo (visual odometry from the video, IMU-aided when the gpmd track has CORI/GYRO), none."),
     calib: Path = typer.Option(None, help="Camera calibration JSON for vo: OpenCV pinhole/fisheye or a gyroflow lens profile. Default: <stem>.intrinsics.json next to the video, else an approximate GoPro Wide lens (with a warning)."),
     mask: str = typer.Option("0.25,0.6,0.75,1", help="Region vo ignores (the reacher-grabber), as fractions x0,y0,x1,y1 of the frame; 'none' to track everywhere."),
+    vo_fps: float = typer.Option(15.0, help="Highest rate vo tracks at (capped by the video's rate). Kept frames are always tracked; frames in between only where following points from one kept frame to the next is hard (always without IMU)."),
+    vo_size: int = typer.Option(240, help="Short side of vo's grayscale tracking image, pixels."),
+    vo_imu: bool = typer.Option(True, "--vo-imu/--no-vo-imu", help="vo takes rotations from the gpmd track (CORI, else GYRO) when the video has one; --no-vo-imu solves rotation from the images alone."),
     action_norm: str = typer.Option("run-max", help="Action normalisation: run-max (divide each recording by a robust maximum step: the 98th percentile), unit (directions), none."),
     task: str = typer.Option("play", help="Task tag of these recordings, e.g. play, push, stack."),
     env: str = typer.Option(None, help="Environment tag. Default: each recording's parent folder name."),
@@ -111,7 +114,8 @@ def ingest(
     try:
         config = IngestConfig(videos=videos, out=out, fps=fps, size=size, poses=poses, action_norm=action_norm,
                               task=task, env=env, workers=workers, decode_threads=decode_threads,
-                              overwrite=overwrite, calib=calib, mask=mask)
+                              overwrite=overwrite, calib=calib, mask=mask, vo_fps=vo_fps, vo_size=vo_size,
+                              vo_imu=vo_imu)
         plan = plan_ingest(config)
     except ValueError as err:
         fail(str(err))

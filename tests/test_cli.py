@@ -81,11 +81,31 @@ def test_ingest_runs_reports_and_fails_on_bad_files(tmp_path):
 def test_ingest_bad_options_name_the_flag(tmp_path):
     for args, message in ((["--fps", "0"], "--fps"), (["--poses", "magic"], "auto, sidecar, none, vo"),
                           (["--action-norm", "max"], "run-max, unit, none"), (["--mask", "0.5,0.2"], "--mask"),
-                          (["--calib", str(tmp_path / "nope.json")], "--calib")):
+                          (["--calib", str(tmp_path / "nope.json")], "--calib"), (["--vo-fps", "0"], "--vo-fps"),
+                          (["--vo-size", "10"], "--vo-size")):
         result = runner.invoke(app, ["ingest", str(tmp_path), *args])
         assert result.exit_code == 2 and message in " ".join(result.output.split()), result.output
     result = runner.invoke(app, ["ingest", str(tmp_path / "missing")])
     assert result.exit_code == 2 and "does not exist" in result.output
+
+
+def test_ingest_vo_flags_reach_the_odometry(tmp_path):
+    import pyarrow.parquet as pq
+
+    videos = tmp_path / "videos"
+    assert runner.invoke(app, ["synth", str(videos), "--recordings", "1", "--seconds", "2", "--env", "lab",
+                               "-q"]).exit_code == 0
+    sources = {}
+    for flag in ("--vo-imu", "--no-vo-imu"):
+        out = tmp_path / flag
+        result = runner.invoke(app, ["ingest", str(videos), "--out", str(out), "--poses", "vo", flag,
+                                     "--vo-fps", "8", "--vo-size", "120", "-q"])
+        assert result.exit_code == 0, result.output
+        table = pq.read_table(out / "recordings.parquet")
+        sources[flag] = table.column("pose_source").to_pylist()
+        settings = json.loads(table.column("settings")[0].as_py())["vo"]
+        assert (settings["fps"], settings["size"], settings["imu"]) == (8.0, 120, flag == "--vo-imu")
+    assert sources == {"--vo-imu": ["vo+imu"], "--no-vo-imu": ["vo"]}
 
 
 def test_shard_verify_inspect_from_the_command_line(synth_catalog, tmp_path):

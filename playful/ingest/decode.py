@@ -220,15 +220,15 @@ def frame_jpeg(frame, size: int, quality: int = 90) -> tuple[bytes, int, int]:
 def kept_frames(paths: Sequence[Path], *, fps: float, size: int, jpeg_quality: int = 90,
                 stats: DecodeStats | None = None, skip_nonref: bool = True,
                 info: VideoInfo | None = None, threads: int = 0,
-                tracker: Callable[[object, float], None] | None = None,
+                tracker: Callable[[object, float, bool], None] | None = None,
                 track_fps: float | None = None) -> Iterator[KeptFrame]:
     """The kept frames of a recording (its chapters in order), streamed.
 
-    ``tracker(frame, time)``, if given, also sees decoded frames (PyAV frames, not
-    converted) at ``track_fps`` by the same selection rule (None: every decoded
-    frame), and every kept frame, in presentation order and before the kept frame
-    is yielded; visual odometry tracks at this higher rate. Frames it needs are
-    never skipped.
+    ``tracker(frame, time, kept)``, if given, also sees decoded frames (PyAV frames,
+    not converted) at ``track_fps`` by the same selection rule (None: every decoded
+    frame), and every kept frame (``kept`` True), in presentation order and before
+    the kept frame is yielded; visual odometry may track at this higher rate. Frames
+    it is offered are never skipped.
 
     ``threads`` caps the decoder's threads (0: FFmpeg picks, one per core); with
     several worker processes, cores / workers each avoids oversubscription.
@@ -266,7 +266,7 @@ def _kept(info: VideoInfo, fps: float, size: int, quality: int, stats: DecodeSta
         for frame, time, slot in reader.frames():
             keep = selector.offer(time)
             if tracker is not None and ((tracked.offer(time) if tracked is not None else True) or keep):
-                tracker(frame, time)
+                tracker(frame, time, keep)
             if not keep:
                 continue
             jpeg, w, h = frame_jpeg(frame, size, quality)

@@ -300,12 +300,17 @@ def interval_stats(stream: Stream | None, starts: np.ndarray, ends: np.ndarray
     return mean + centre, np.sqrt(np.maximum(var, 0.0)), n
 
 
-def sample(stream: Stream | None, t: np.ndarray, interp, *, width: int = 3) -> np.ndarray:
-    """(M, k) values of a per-frame stream at times ``t`` (see the module docstring); NaN outside."""
+def sample(stream: Stream | None, t: np.ndarray, interp, *, width: int = 3,
+           period: float | None = None) -> np.ndarray:
+    """(M, k) values of a per-frame stream at times ``t`` (see the module docstring); NaN outside.
+
+    ``period`` (the stream's median sample spacing, :func:`sample_period`) can be
+    given by callers that sample one time at a time, so it is not recomputed.
+    """
     if stream is None or not len(stream.times):
         return np.full((len(t), width), np.nan)
     times, n = stream.times, len(stream.times)
-    period = float(np.median(np.diff(times))) if n > 1 else 0.0
+    period = sample_period(stream) if period is None else period
     hi = np.searchsorted(times, t, side="right")  # first sample after t
     lo, hi_c = np.clip(hi - 1, 0, n - 1), np.clip(hi, 0, n - 1)
     d_lo = np.where(hi > 0, t - times[lo], np.inf)
@@ -319,6 +324,10 @@ def sample(stream: Stream | None, t: np.ndarray, interp, *, width: int = 3) -> n
     out = interp(stream.values[a], stream.values[b], u)
     out[~(bracketed | near)] = np.nan
     return out
+
+
+def sample_period(stream: Stream) -> float:
+    return float(np.median(np.diff(stream.times))) if len(stream.times) > 1 else 0.0
 
 
 def _nlerp(a: np.ndarray, b: np.ndarray, u: np.ndarray) -> np.ndarray:

@@ -161,9 +161,11 @@ class VOFeeder:
         track_fps = config.vo_fps if config.vo_fps < info.fps * 0.999 else None
         return cls(vo, (w, h), track_fps, "vo+imu" if rot is not None else "vo")
 
-    def __call__(self, frame, time: float) -> None:
+    def __call__(self, frame, time: float, kept: bool = True) -> None:
         from playful.ingest.decode import quarter_turns
 
+        if not self.vo.tracker.wants(kept):
+            return
         w, h = self.size
         k = quarter_turns(frame.rotation)
         size = (h, w) if k % 2 else (w, h)
@@ -174,7 +176,7 @@ class VOFeeder:
             gray = luma if luma.shape[::-1] == size else cv2.resize(luma, size, interpolation=cv2.INTER_AREA)
         if k:
             gray = np.ascontiguousarray(np.rot90(gray, k))
-        self.vo.add(gray, time)
+        self.vo.add(gray, time, kept)
 
     def poses(self, times: np.ndarray) -> FramePoses:
         T, valid, quality = self.vo.finish().at(times)

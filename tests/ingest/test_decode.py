@@ -282,6 +282,19 @@ def test_skip_nonref_with_every_frame_kept(bframes):
     assert stats.skipped == 0
 
 
+def test_tracker_sees_kept_frames_and_frames_at_its_rate(bframes):
+    seen = []
+    kept = list(kept_frames([bframes], fps=5, size=48, skip_nonref=True, tracker=lambda f, t, k: seen.append((t, k)),
+                            track_fps=15))
+    times = [t for t, _ in seen]
+    assert [round(t * 30) for t in times] == list(range(0, 60, 2))  # 15 of the 30 frames per second
+    assert [t for t, k in seen if k] == [f.time for f in kept]  # kept frames flagged, in order, before yield
+    assert len(kept) == 10
+    every = []
+    list(kept_frames([bframes], fps=5, size=48, tracker=lambda f, t, k: every.append(k)))
+    assert len(every) == 60 and sum(every) == 10
+
+
 # ---- bad input ----------------------------------------------------------------------
 
 

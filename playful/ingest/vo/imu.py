@@ -61,7 +61,7 @@ def imu_rotation_source(joined, image=None) -> Callable[[float], np.ndarray | No
     replaces CORI for stabilised video. GYRO integration:
     ``R(t + dt) = R(t) @ exp([w dt]x)`` with w the body rate in camera axes.
     """
-    from playful.ingest.frame_telemetry import Stream, sample
+    from playful.ingest.frame_telemetry import Stream, sample, sample_period
 
     if joined is None:
         return None
@@ -79,8 +79,10 @@ def imu_rotation_source(joined, image=None) -> Callable[[float], np.ndarray | No
             R[i + 1] = R[i] @ steps[i]
         stream = Stream(gyro.times, matrix_to_quat(R))
 
+    period = sample_period(stream)
+
     def rot(t: float) -> np.ndarray | None:
-        q = sample(stream, np.array([t], dtype=np.float64), quat_slerp, width=4)[0]
+        q = sample(stream, np.array([t], dtype=np.float64), quat_slerp, width=4, period=period)[0]
         return quat_to_matrix(q) if np.all(np.isfinite(q)) else None
 
     return rot

@@ -52,7 +52,7 @@ INIT_TIMEOUT_S = 3.0   # pending frames of an initialisation that never succeeds
 class VOOptions:
     mask: tuple[float, float, float, float] | None = DEFAULT_MASK
     track_size: int = 240     # short side of the tracking image, pixels
-    max_features: int = 200
+    max_features: int | None = None  # tracked points; None: 120 with IMU rotations, 200 without
     use_imu: bool = True
 
 
@@ -131,7 +131,7 @@ class VisualOdometry:
         self.init_px = (INIT_PX if self.imu is not None else INIT_PX_NO_IMU) * g
         self.kf_px, self.pause_px, self.still_px = KEYFRAME_PX * g, PAUSE_PX * g, STILL_PX * g
         self.ransac = RANSAC_PX * s * self.px
-        self.tracker = Tracker(camera, options.mask, options.max_features)
+        self.tracker = Tracker.for_vo(camera, options.mask, self.imu is not None, options.max_features)
         self.frames: list[_Frame] = []
         self.R0_imu_inv = None
         self.segment = 0
@@ -146,7 +146,7 @@ class VisualOdometry:
 
     # ---- public ------------------------------------------------------------------
 
-    def add(self, gray: np.ndarray, time: float) -> None:
+    def add(self, gray: np.ndarray, time: float, kept: bool = True) -> None:
         if gray.shape != (self.cam.height, self.cam.width):
             raise ValueError(f"VO frame {gray.shape} does not match the camera {self.cam.height}x{self.cam.width}")
         R_imu = None
@@ -157,7 +157,7 @@ class VisualOdometry:
                     self.R0_imu_inv = R.T
                 R_imu = self.R0_imu_inv @ R
         last = self.frames[-1].R_imu if self.frames else None
-        ids, pts = self.tracker.track(gray, None if R_imu is None or last is None else R_imu.T @ last)
+        ids, pts = self.tracker.track(gray, None if R_imu is None or last is None else R_imu.T @ last, kept)
         fr = _Frame(float(time), ids, self.cam.normalise(pts), R_imu, segment=self.segment)
         self.frames.append(fr)
         try:

@@ -16,15 +16,32 @@ __all__ = ["Tracker"]
 
 FB_MAX_PX = 1.0   # forward-backward KLT error, pixels at tracking size
 REPLENISH = 0.5   # detect new corners when fewer than this fraction of max_features survive
+KLT_LEVELS = 3    # pyramid levels above the image
+FAST_THRESHOLD = 10   # FAST's starting intensity threshold (grey levels); it adapts within FAST_MIN..FAST_MAX
+FAST_MIN, FAST_MAX = 2, 40
+REDETECT_FRAMES = 4   # frames between detections while no tracks are lost
+HARD_PX = 4.0         # KLT moved points this far from their predicted positions: track in between
+HARD_SURVIVAL = 0.6   # ... or fewer of the points of the last kept frame survived
 
 
 class Tracker:
-    """Feed grayscale frames with :meth:`track`; each call gives the (ids, pixel positions) followed into it."""
+    """Feed grayscale frames with :meth:`track`; each call gives the (ids, pixel positions) followed into it.
 
-    def __init__(self, camera, mask: tuple[float, float, float, float] | None, max_features: int):
+    Frames between kept frames are worth tracking only when following points from
+    one kept frame to the next is hard: :meth:`wants` says whether to feed the
+    next one. ``dense`` (no IMU: KLT's prediction is then only each point's last
+    velocity) feeds every offered frame.
+    """
+
+    def __init__(self, camera, mask: tuple[float, float, float, float] | None, max_features: int,
+                 window: int = 15, dense: bool = True, fast: bool = False):
         self.cam = camera
+        # FAST corners cost a tenth of Shi-Tomasi's (0.12 against 1.4 ms at 320x240)
+        self.fast = cv2.FastFeatureDetector_create(FAST_THRESHOLD, True) if fast else None
         self.max_features = max_features
+        self.window, self.dense = window, dense
         s = min(camera.width, camera.height) / 240.0
+        self.hard_px = HARD_PX * s
         self.min_dist = max(5, int(round(8 * s)))
         self.mask_img = self._mask_image(mask)
         self.prev_gray: np.ndarray | None = None
@@ -32,6 +49,25 @@ class Tracker:
         self.ids = np.zeros(0, np.int64)
         self.vel = np.zeros((0, 2))
         self.next_id = 0
+        self._detected_to, self._since_detect = 0, REDETECT_FRAMES
+        self.hard = True         # the last kept-to-kept interval was hard to follow
+        self._residual = 0.0     # KLT's correction of the predicted motion this interval, px (median, summed)
+        self._kept_ids = np.zeros(0, np.int64)  # points at the last kept frame
+
+    def wants(self, kept: bool) -> bool:
+        """Whether to feed a frame (kept frames always; others when tracking is dense or was hard)."""
+        return kept or self.dense or self.hard
+
+    @classmethod
+    def for_vo(cls, camera, mask, imu: bool, max_features: int | None = None) -> "Tracker":
+        """The tracker the VO uses. With IMU rotations predicting every point, KLT needs only a small
+        window, FAST corners and 120 points do, and frames between kept ones are tracked only after a
+        hard interval (``benchmarks/vo.py``: the same accuracy at under half the cost). Without IMU
+        the prediction is each point's last velocity, and vision also solves the rotation: every
+        offered frame, a wider window, Shi-Tomasi corners, 200 points."""
+        if imu:
+            return cls(camera, mask, max_features or 120, window=11, dense=False, fast=True)
+        return cls(camera, mask, max_features or 200, window=15, dense=True, fast=False)
 
     def _mask_image(self, mask) -> np.ndarray:
         m = np.full((self.cam.height, self.cam.width), 255, np.uint8)
@@ -40,6 +76,42 @@ class Tracker:
             m[int(y0 * self.cam.height):int(np.ceil(y1 * self.cam.height)),
               int(x0 * self.cam.width):int(np.ceil(x1 * self.cam.width))] = 0
         return m
+
+    def _detect(self, gray: np.ndarray, mask: np.ndarray, n: int) -> np.ndarray:
+        """Up to ``n`` new corners where ``mask`` allows, at least ``min_dist`` apart, strongest first."""
+        if self.fast is not None:
+            # FAST's threshold is absolute: follow the view's contrast, lower when it gives too few corners
+            # (a dim, plain room), higher when it gives far more than needed (cheaper, stronger ones)
+            for _ in range(3):
+                new, found = self._detect_fast(gray, mask, n)
+                enough = len(self.pts) + len(new) >= REPLENISH * self.max_features
+                th = self.fast.getThreshold()
+                if enough and found > 4 * n and th < FAST_MAX:
+                    self.fast.setThreshold(th + 1)
+                if enough:
+                    return new
+                if th <= FAST_MIN:
+                    break
+                self.fast.setThreshold(max(FAST_MIN, th // 2))
+            # a low-contrast view: Shi-Tomasi's threshold is relative to the strongest corner
+        new = cv2.goodFeaturesToTrack(gray, n, 0.005, self.min_dist, mask=mask, blockSize=5)
+        return np.zeros((0, 2), np.float32) if new is None else new.reshape(-1, 2).astype(np.float32)
+
+    def _detect_fast(self, gray: np.ndarray, mask: np.ndarray, n: int) -> tuple[np.ndarray, int]:
+        kps = sorted(self.fast.detect(gray, mask), key=lambda k: -k.response)
+        cell = self.min_dist
+        taken: set[tuple[int, int]] = set()
+        out = []
+        for k in kps:  # greedy spacing on a grid of min_dist cells: a cell and its neighbours hold one corner
+            x, y = k.pt
+            cx, cy = int(x // cell), int(y // cell)
+            if any((cx + dx, cy + dy) in taken for dx in (-1, 0, 1) for dy in (-1, 0, 1)):
+                continue
+            taken.add((cx, cy))
+            out.append(k.pt)
+            if len(out) >= n:
+                break
+        return np.array(out, np.float32).reshape(-1, 2), len(kps)
 
     def _in_mask(self, pts: np.ndarray) -> np.ndarray:
         x = np.clip(pts[:, 0].round().astype(int), 0, self.cam.width - 1)
@@ -59,35 +131,47 @@ class Tracker:
             return pred.astype(np.float32)
         return (self.pts + self.vel).astype(np.float32)
 
-    def track(self, gray: np.ndarray, R21: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+    def track(self, gray: np.ndarray, R21: np.ndarray | None = None,
+              kept: bool = True) -> tuple[np.ndarray, np.ndarray]:
         """Follow the points into ``gray`` (``R21``: the rotation since the last frame, if known)."""
         if self.prev_gray is not None and len(self.pts):
             p0 = self.pts.reshape(-1, 1, 2)
             guess = self._predict(R21).reshape(-1, 1, 2)
-            lk = dict(winSize=(15, 15), maxLevel=3, flags=cv2.OPTFLOW_USE_INITIAL_FLOW,
+            lk = dict(winSize=(self.window, self.window), maxLevel=KLT_LEVELS, flags=cv2.OPTFLOW_USE_INITIAL_FLOW,
                       criteria=(cv2.TERM_CRITERIA_EPS | cv2.TERM_CRITERIA_COUNT, 20, 0.03))
             p1, st, _ = cv2.calcOpticalFlowPyrLK(self.prev_gray, gray, p0, guess.copy(), **lk)
             p0r, st2, _ = cv2.calcOpticalFlowPyrLK(gray, self.prev_gray, p1, p0.copy(), **lk)
             fb = np.linalg.norm((p0r - p0).reshape(-1, 2), axis=1)
+            st = st.ravel() & st2.ravel() & (fb < FB_MAX_PX)
             p1 = p1.reshape(-1, 2)
-            ok = (st.ravel() == 1) & (st2.ravel() == 1) & (fb < FB_MAX_PX) & self._in_mask(p1)
+            ok = (st.ravel() == 1) & self._in_mask(p1)
             vel = p1 - self.pts
+            if ok.any():
+                self._residual += float(np.median(np.linalg.norm(p1[ok] - guess.reshape(-1, 2)[ok], axis=1)))
             self.pts, self.ids, self.vel = p1[ok].astype(np.float32), self.ids[ok], vel[ok]
         else:
             self.pts, self.ids = np.zeros((0, 2), np.float32), np.zeros(0, np.int64)
             self.vel = np.zeros((0, 2))
-        if len(self.pts) < REPLENISH * self.max_features:
+        self._since_detect += 1
+        # a plain view may hold fewer corners than wanted: then detecting again every frame finds the
+        # same few; wait until tracks were lost or a few frames passed
+        if len(self.pts) < REPLENISH * self.max_features and (
+                len(self.pts) < 0.9 * self._detected_to or self._since_detect >= REDETECT_FRAMES):
+            self._since_detect = 0
             mask = self.mask_img.copy()
             for x, y in self.pts:
                 cv2.circle(mask, (int(x), int(y)), self.min_dist, 0, -1)
-            new = cv2.goodFeaturesToTrack(gray, self.max_features - len(self.pts), 0.005, self.min_dist,
-                                          mask=mask, blockSize=5)
-            if new is not None:
-                new = new.reshape(-1, 2).astype(np.float32)
+            new = self._detect(gray, mask, self.max_features - len(self.pts))
+            if len(new):
                 self.pts = np.concatenate([self.pts, new])
                 v0 = np.median(self.vel, axis=0) if len(self.vel) else np.zeros(2)
                 self.vel = np.concatenate([self.vel, np.tile(v0, (len(new), 1))])
                 self.ids = np.concatenate([self.ids, np.arange(self.next_id, self.next_id + len(new))])
                 self.next_id += len(new)
+            self._detected_to = len(self.pts)
         self.prev_gray = gray
+        if kept:
+            survived = np.isin(self._kept_ids, self.ids, assume_unique=True).mean() if len(self._kept_ids) else 0.0
+            self.hard = self._residual > self.hard_px or survived < HARD_SURVIVAL
+            self._residual, self._kept_ids = 0.0, self.ids.copy()
         return self.ids.copy(), self.pts.copy()
