@@ -1,10 +1,17 @@
 """Monocular visual odometry on decoded frames (OpenCV only), optionally aided by the GoPro IMU.
 
-Pipeline, per tracked frame (grayscale, at ``VOOptions.track_size`` on the short side):
+Pipeline, per tracked frame (grayscale, at ``VOOptions.track_size`` on the short side).
+Every kept frame is tracked; the frames between kept ones (up to ``--vo-fps``) only
+where following points from one kept frame to the next was hard (KLT moved them far
+from their predicted positions, or many were lost), and always without IMU
+(``Tracker.wants``):
 
 1. **Tracking** (``tracker``): KLT (``cv2.calcOpticalFlowPyrLK``) with a forward-backward check
-   (``FB_MAX_PX``); new corners (``cv2.goodFeaturesToTrack``) when fewer than
-   ``REPLENISH`` x ``max_features`` survive. Nothing is detected or kept inside the
+   (``FB_MAX_PX``); new corners when fewer than ``REPLENISH`` x ``max_features``
+   survive. With IMU: FAST corners (threshold following the view's contrast,
+   Shi-Tomasi when a plain view gives too few), an 11 px window, 120 points;
+   without: Shi-Tomasi corners (``cv2.goodFeaturesToTrack``), a 15 px window,
+   200 points (``Tracker.for_vo``). Nothing is detected or kept inside the
    grabber mask (fractions ``x0, y0, x1, y1`` of the frame, ``DEFAULT_MASK``: the
    bottom-centre region where the reacher-grabber is always in view; it moves with
    the camera, so its features would pull the estimate towards zero motion).
@@ -57,9 +64,11 @@ Pipeline, per tracked frame (grayscale, at ``VOOptions.track_size`` on the short
    (:meth:`VOTrack.at`). Without IMU the new segment's first map still takes its
    scale from the old one as a replaced map does (actions are normalised per
    recording, so segments should agree in scale). An initialisation whose first
-   view's tracks are gone starts again, without IMU from the latest waiting frame a
-   rotation placed that still shares tracks with the current one (a fresh first
-   view would carry the last rotation into the turn). An initialisation that cannot succeed for
+   view's tracks are gone starts again from a waiting frame a rotation placed that
+   still shares tracks with the current one: without IMU the latest (a fresh first
+   view would carry the last rotation into the turn), with IMU the earliest, so that
+   the frames after it, which the rotation gave zero steps while the camera may
+   have started to move, get poses on the new map. An initialisation that cannot succeed for
    ``INIT_TIMEOUT_S`` restarts; its waiting frames stay invalid unless a rotation
    explained their motion. Nothing here raises for bad video.
 7. **Refinement** (no IMU; ``bundle``): at :meth:`VisualOdometry.finish` the whole

@@ -59,7 +59,7 @@ INIT_TIMEOUT_S = 3.0   # pending frames of an initialisation that never succeeds
 class VOOptions:
     mask: tuple[float, float, float, float] | None = DEFAULT_MASK
     track_size: int = 240     # short side of the tracking image, pixels
-    max_features: int = 200
+    max_features: int | None = None  # tracked points; None: 120 with IMU rotations, 200 without
     use_imu: bool = True
 
 
@@ -139,7 +139,8 @@ class VisualOdometry:
         self.kf_px, self.pause_px, self.still_px = KEYFRAME_PX * g, PAUSE_PX * g, STILL_PX * g
         self.ransac = RANSAC_PX * s * self.px
         self.min_landmarks = MIN_INLIERS if self.imu is not None else MIN_LANDMARKS_NO_IMU
-        self.tracker = Tracker(camera, options.mask, options.max_features)
+        cv2.setRNGSeed(0)  # OpenCV's RANSAC draws from a global generator: same video, same poses
+        self.tracker = Tracker.for_vo(camera, options.mask, self.imu is not None, options.max_features)
         self.frames: list[_Frame] = []
         self.R0_imu_inv = None
         self.segment = 0
@@ -156,7 +157,7 @@ class VisualOdometry:
 
     # ---- public ------------------------------------------------------------------
 
-    def add(self, gray: np.ndarray, time: float) -> None:
+    def add(self, gray: np.ndarray, time: float, kept: bool = True) -> None:
         if gray.shape != (self.cam.height, self.cam.width):
             raise ValueError(f"VO frame {gray.shape} does not match the camera {self.cam.height}x{self.cam.width}")
         R_imu = None
@@ -167,7 +168,7 @@ class VisualOdometry:
                     self.R0_imu_inv = R.T
                 R_imu = self.R0_imu_inv @ R
         last = self.frames[-1].R_imu if self.frames else None
-        ids, pts = self.tracker.track(gray, None if R_imu is None or last is None else R_imu.T @ last)
+        ids, pts = self.tracker.track(gray, None if R_imu is None or last is None else R_imu.T @ last, kept)
         fr = _Frame(float(time), ids, self.cam.normalise(pts), R_imu, segment=self.segment)
         self.frames.append(fr)
         try:
@@ -288,16 +289,22 @@ class VisualOdometry:
         if len(ia) < MIN_TRACKS:  # the first frame's tracks are gone: start again
             pending = list(self.pending)
             self._expire_pending(force=True)
-            # without IMU, from the latest waiting frame a rotation placed that still shares tracks
-            # with this one: a fresh first view here would keep the last rotation, not this frame's
-            roll = None
+            shares = [q for q in pending if q.valid and q.segment == fr.segment
+                      and len(self._common(q, fr)[0]) >= MIN_TRACKS]
             if fr.R_imu is None:
-                roll = next((q for q in reversed(pending) if q.valid and q.segment == fr.segment
-                             and len(self._common(q, fr)[0]) >= MIN_TRACKS), None)
+                # without IMU, from the latest waiting frame a rotation placed that still shares tracks
+                # with this one: a fresh first view here would keep the last rotation, not this frame's
+                roll, after = (shares[-1] if shares else None), []
+            else:
+                # with IMU, from the earliest such frame: the longest baseline, and the frames after it,
+                # which a rotation gave zero steps while the first view's tracks died out (the camera
+                # may have started to move), get poses on the new map instead
+                roll = shares[0] if shares else None
+                after = pending[pending.index(roll) + 1:] if roll is not None else []
             if roll is None:
                 self._start(fr)
                 return
-            self.init_frame, self.pending = roll, []
+            self.init_frame, self.pending = roll, after
             self._initialise(fr)
             return
         x1, x2 = k.xn[ia], fr.xn[ib]

@@ -79,45 +79,48 @@ def translation_known_rotation(x1, x2, R21, thr: float):
 
 
 def centre_known_rotation(R_wc, X, x, thr: float):
-    """Camera centre from landmarks with a known rotation: c x (Y - c) = 0, 2-point RANSAC."""
+    """Camera centre from landmarks with a known rotation: c x (Y - c) = 0, 2-point RANSAC.
+
+    Each point gives two linear equations in c; their 3x3 normal equations are formed
+    once per point, so every hypothesis and every reweighted solve is a sum of them.
+    """
     Y = X @ R_wc  # R_cw X
     n = len(Y)
     u, v = x[:, 0], x[:, 1]
-    A = np.zeros((n, 2, 3))
-    A[:, 0, 0] = 1.0
-    A[:, 0, 2] = -u
-    A[:, 1, 1] = 1.0
-    A[:, 1, 2] = -v
-    b = np.stack([Y[:, 0] - u * Y[:, 2], Y[:, 1] - v * Y[:, 2]], axis=1)
+    # rows [1, 0, -u] and [0, 1, -v]; right-hand sides Y0 - u Y2 and Y1 - v Y2
+    b0, b1 = Y[:, 0] - u * Y[:, 2], Y[:, 1] - v * Y[:, 2]
+    N = np.zeros((n, 3, 3))
+    N[:, 0, 0] = N[:, 1, 1] = 1.0
+    N[:, 0, 2] = N[:, 2, 0] = -u
+    N[:, 1, 2] = N[:, 2, 1] = -v
+    N[:, 2, 2] = u * u + v * v
+    g = np.stack([b0, b1, -u * b0 - v * b1], axis=1)
+    eps = 1e-12 * np.eye(3)
 
-    def solve(sel, w=None):
-        As, bs = A[sel].reshape(-1, 3), b[sel].reshape(-1)
-        if w is not None:
-            ww = np.repeat(w, 2)
-            As, bs = As * ww[:, None], bs * ww
-        return np.linalg.lstsq(As, bs, rcond=None)[0]
+    def solve(sel, w2=None):
+        if w2 is None:
+            return np.linalg.solve(N[sel].sum(0) + eps, g[sel].sum(0))
+        return np.linalg.solve(np.einsum("n,nij->ij", w2, N[sel]) + eps, w2 @ g[sel])
 
     def residual(c):
         Z = Y - c
         with np.errstate(divide="ignore", invalid="ignore"):
-            p = Z[:, :2] / Z[:, 2:3]
-        r = np.linalg.norm(p - x, axis=1)
+            d = Z[:, :2] / Z[:, 2:3] - x
+        r = np.sqrt(d[:, 0] ** 2 + d[:, 1] ** 2)
         return np.where(Z[:, 2] > 0, r, np.inf), Z[:, 2]
 
     rng = np.random.default_rng(n)
     # all hypotheses at once: two points, four equations, normal equations of 3 unknowns
     pairs = np.sort(rng.integers(0, n, size=(RANSAC_ITERS, 2)), axis=1)
     pairs = pairs[pairs[:, 0] != pairs[:, 1]]
-    As = A[pairs].reshape(len(pairs), 4, 3)
-    bs = b[pairs].reshape(len(pairs), 4)
-    AtA = np.einsum("hki,hkj->hij", As, As) + 1e-12 * np.eye(3)
-    Atb = np.einsum("hki,hk->hi", As, bs)
-    cs = np.linalg.solve(AtA, Atb[..., None])[..., 0]  # (H, 3)
+    if not len(pairs):
+        return None, np.zeros(n, bool)
+    cs = np.linalg.solve(N[pairs[:, 0]] + N[pairs[:, 1]] + eps, (g[pairs[:, 0]] + g[pairs[:, 1]])[..., None])[..., 0]
     Z = Y[None, :, :] - cs[:, None, :]
     with np.errstate(divide="ignore", invalid="ignore"):
-        r = np.linalg.norm(Z[..., :2] / Z[..., 2:3] - x[None], axis=2)
-    inl_all = (r < thr) & (Z[..., 2] > 0)
-    best_inl = inl_all[int(np.argmax(inl_all.sum(axis=1)))] if len(pairs) else np.zeros(n, bool)
+        d = Z[..., :2] / Z[..., 2:3] - x[None]
+    inl_all = (d[..., 0] ** 2 + d[..., 1] ** 2 < thr * thr) & (Z[..., 2] > 0)
+    best_inl = inl_all[int(np.argmax(inl_all.sum(axis=1)))]
     if best_inl.sum() < 3:
         return None, best_inl
     c = solve(best_inl)
@@ -126,7 +129,7 @@ def centre_known_rotation(R_wc, X, x, thr: float):
         inl = r < thr
         if inl.sum() < 3:
             return None, inl
-        c = solve(inl, 1.0 / np.maximum(z[inl], 1e-6))
+        c = solve(inl, 1.0 / np.maximum(z[inl], 1e-6) ** 2)
     inl = residual(c)[0] < thr
     return R_wc @ c, inl
 

@@ -1,0 +1,58 @@
+"""The VO's geometric solvers (playful.ingest.vo.solvers) against exact synthetic geometry."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from playful.geometry import rotvec_to_matrix
+from playful.ingest.vo.solvers import centre_known_rotation, translation_known_rotation
+
+PX = 1.0 / 160.0  # one pixel in normalised units at a 160 px focal length
+
+
+def landmarks_seen_from(R_wc, C, n, rng, noise_px=0.3):
+    X = C + rng.uniform([-2, -1.5, 1.5], [2, 1.5, 6], (n, 3)) @ R_wc.T  # in front of the camera
+    Y = (X - C) @ R_wc
+    x = Y[:, :2] / Y[:, 2:3] + rng.normal(0, noise_px * PX, (n, 2))
+    return X, x
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_centre_with_known_rotation_despite_outliers(seed):
+    rng = np.random.default_rng(seed)
+    R = rotvec_to_matrix(rng.normal(0, 0.3, 3))
+    C = rng.normal(0, 1, 3)
+    X, clean = landmarks_seen_from(R, C, 120, rng)
+    x = clean.copy()
+    bad = rng.choice(120, 40, replace=False)
+    x[bad] += rng.uniform(-0.3, 0.3, (40, 2))  # a third of the tracks drifted (tens of pixels)
+    outliers = np.linalg.norm(x - clean, axis=1) > 3 * PX
+    c, inliers = centre_known_rotation(R, X, x, 1.5 * PX)
+    assert np.linalg.norm(c - C) < 0.01
+    assert not (inliers & outliers).any()
+    assert inliers.sum() >= 0.9 * (120 - outliers.sum())
+
+
+def test_centre_needs_three_consistent_points():
+    rng = np.random.default_rng(3)
+    X, x = landmarks_seen_from(np.eye(3), np.zeros(3), 20, rng)
+    x += rng.uniform(-0.5, 0.5, x.shape)  # nothing agrees
+    c, inliers = centre_known_rotation(np.eye(3), X, x, 1.5 * PX)
+    assert c is None and inliers.sum() < 3
+
+
+def test_translation_direction_with_known_rotation():
+    """t . (R x1 x x2) = 0: the direction (not the length) of the second camera's translation, with sign."""
+    rng = np.random.default_rng(4)
+    R21 = rotvec_to_matrix(np.array([0.02, -0.1, 0.01]))
+    t21 = np.array([0.3, -0.05, 0.1])
+    X1 = rng.uniform([-2, -1.5, 2], [2, 1.5, 6], (150, 3))  # camera 1 at the origin
+    X2 = X1 @ R21.T + t21
+    x1 = X1[:, :2] / X1[:, 2:3] + rng.normal(0, 0.1 * PX, (150, 2))
+    x2 = X2[:, :2] / X2[:, 2:3] + rng.normal(0, 0.1 * PX, (150, 2))
+    x2[:30] += rng.uniform(-0.2, 0.2, (30, 2))
+    t, inliers = translation_known_rotation(x1, x2, R21, 1.5 * PX)
+    angle = np.degrees(np.arccos(np.clip(t @ t21 / np.linalg.norm(t21), -1, 1)))
+    assert angle < 1.0 and abs(np.linalg.norm(t) - 1) < 1e-9
+    assert inliers[30:].mean() > 0.9
