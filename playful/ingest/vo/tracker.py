@@ -1,8 +1,11 @@
 """Feature tracks for the VO: KLT with a forward-backward check, corners replenished outside the mask.
 
 Each tracked point keeps an integer id for as long as it is followed, so the
-state machine (``odometry``) can match frames by id. Pixel constants are at a
-240-pixel short side and scale with the tracking image.
+state machine (``odometry``) can match frames by id. The tracker also paces the
+VO: :meth:`Tracker.wants` says whether a frame between two kept ones is worth
+tracking. Two set-ups, with and without IMU rotations, are chosen by
+:meth:`Tracker.for_vo`. Pixel constants are at a 240-pixel short side and scale
+with the tracking image.
 """
 
 from __future__ import annotations
@@ -148,7 +151,8 @@ class Tracker:
                       criteria=(cv2.TERM_CRITERIA_EPS | cv2.TERM_CRITERIA_COUNT, 20, 0.03))
             p1, st, _ = cv2.calcOpticalFlowPyrLK(self.prev_gray, gray, p0, guess.copy(), **lk)
             # the check starts at the answer it expects, so it needs no coarse pyramid levels
-            p0r, st2, _ = cv2.calcOpticalFlowPyrLK(gray, self.prev_gray, p1, p0.copy(), **(lk | {"maxLevel": self.back_levels}))
+            back = lk | {"maxLevel": self.back_levels}
+            p0r, st2, _ = cv2.calcOpticalFlowPyrLK(gray, self.prev_gray, p1, p0.copy(), **back)
             fb = np.linalg.norm((p0r - p0).reshape(-1, 2), axis=1)
             st = st.ravel() & st2.ravel() & (fb < FB_MAX_PX)
             p1 = p1.reshape(-1, 2)
