@@ -23,7 +23,7 @@ KLT_LEVELS = 3    # pyramid levels above the image
 FAST_THRESHOLD = 10   # FAST's starting intensity threshold (grey levels); it adapts within FAST_MIN..FAST_MAX
 FAST_MIN, FAST_MAX = 2, 40
 REDETECT_FRAMES = 4   # with IMU, frames between detections while no tracks are lost
-HARD_PX = 4.0         # KLT moved points this far from their predicted positions: track in between
+HARD_PX = 6.0         # KLT moved points this far from their predicted positions: track in between
 HARD_SURVIVAL = 0.6   # ... or fewer of the points of the last kept frame survived
 
 
@@ -109,15 +109,19 @@ class Tracker:
 
     def _detect_fast(self, gray: np.ndarray, mask: np.ndarray, n: int) -> tuple[np.ndarray, int]:
         kps = sorted(self.fast.detect(gray, mask), key=lambda k: -k.response)
+        # greedy spacing, strongest first, on a grid of min_dist cells: a taken corner blocks its cell
+        # and the eight around it (a flat bytearray: this loop sees every corner FAST found)
         cell = self.min_dist
-        taken: set[tuple[int, int]] = set()
+        cols = self.cam.width // cell + 3
+        blocked = bytearray(cols * (self.cam.height // cell + 3))
         out = []
-        for k in kps:  # greedy spacing on a grid of min_dist cells: a cell and its neighbours hold one corner
+        for k in kps:
             x, y = k.pt
-            cx, cy = int(x // cell), int(y // cell)
-            if any((cx + dx, cy + dy) in taken for dx in (-1, 0, 1) for dy in (-1, 0, 1)):
+            i = (int(y // cell) + 1) * cols + int(x // cell) + 1
+            if blocked[i]:
                 continue
-            taken.add((cx, cy))
+            for j in (i - cols - 1, i - 1, i + cols - 1):
+                blocked[j] = blocked[j + 1] = blocked[j + 2] = 1
             out.append(k.pt)
             if len(out) >= n:
                 break
