@@ -14,7 +14,8 @@ recording and pooled over each kind (steps of all recordings together):
 * scale consistency: one scale per recording, median |s |a_vo| / |a_true| - 1|;
 * ATE (m, after Sim(3) Umeyama alignment), RPE (translation m per step after the
   scale fit; rotation deg per step), and the fraction of kept frames invalid;
-* ingest time with VO against without (target: at most 1.5x), here and on
+* ingest time with VO against without (target: at most 1.5x), wall and CPU (VO runs on a
+  thread of its own, so wall time gains where a core is free; CPU time does not), here and on
   ``--speed-files`` (default: benchmarks/ingest.py's cached 1080p30 H.264 video).
 
 Targets (issue 4): median <= 3 deg with IMU, <= 5 without; p90 <= 10; < 5 % invalid;
@@ -54,15 +55,16 @@ def make_videos(root: Path, recordings: int, seconds: float, seed: int) -> None:
                               size=(640, 480), workers=1, seed=seed))
 
 
-def run_ingest(video: Path, out: Path, **options) -> tuple[dict, dict, float]:
+def run_ingest(video: Path, out: Path, **options) -> tuple[dict, dict, float, float]:
+    """(row, frames, wall s, CPU s of all threads) of one single-worker ingest."""
     shutil.rmtree(out, ignore_errors=True)
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), time.process_time()
     summary = ingest(IngestConfig(videos=video, out=out, fps=5, size=256, workers=1, decode_threads=1, **options))
-    elapsed = time.perf_counter() - t0
+    elapsed, cpu = time.perf_counter() - t0, time.process_time() - c0
     (row,) = summary.rows
     if row["status"] != "ok":
         raise SystemExit(f"{video}: {row['error']}")
-    return row, pq.read_table(cat.frames_path(out, row["id"])).to_pydict(), elapsed
+    return row, pq.read_table(cat.frames_path(out, row["id"])).to_pydict(), elapsed, cpu
 
 
 def frame_poses(frames: dict) -> tuple[np.ndarray, np.ndarray]:
@@ -113,7 +115,7 @@ def heromode(tmp: Path) -> None:
     videos.mkdir(exist_ok=True)
     shutil.copy(FIXTURE, videos / FIXTURE.name)
     print(f"\nreal file {FIXTURE.name} (848x480 H.264 29.97 fps, stabilised; no --calib: the GoPro Wide approximation)")
-    _, t_none = run_ingest(videos, tmp / "real_none", poses="none")[1:]
+    t_none, c_none = run_ingest(videos, tmp / "real_none", poses="none")[2:]
     runs = {imu: run_ingest(videos, tmp / f"real_{imu}", poses="vo", vo_imu=imu) for imu in (False, True)}
     frames = runs[False][1]
     times = np.array(frames["time"])
@@ -121,12 +123,12 @@ def heromode(tmp: Path) -> None:
     cori = quat_to_matrix(sample(joined.orientation, times, quat_slerp, width=4))
     image = quat_to_matrix(sample(image_orientation([videos / FIXTURE.name], [0.0], joined), times, quat_slerp, width=4))
     refs = {"CORI": _deltas(cori), "CORI x IORI (image)": _deltas(image)}
-    for imu, (_, fr, el) in runs.items():
+    for imu, (_, fr, el, cpu) in runs.items():
         ok = np.array(fr["action_valid"], bool)[:-1]
         vo_d = np.array([r if r is not None else [np.nan] * 3 for r in fr["rot_delta"][:-1]])
         print(f"  VO {'with' if imu else 'without'} IMU: {ok.sum()} valid steps of {len(ok)}, pose_valid "
               f"{100 * np.mean(fr['pose_valid']):.0f} %, ingest {el:.2f} s vs {t_none:.2f} s without VO "
-              f"= {el / t_none:.2f}x")
+              f"= {el / t_none:.2f}x (CPU {cpu / c_none:.2f}x)")
         for name, ref in refs.items():
             err = np.array([np.degrees(np.linalg.norm(matrix_to_rotvec(rotvec_to_matrix(v).T @ rotvec_to_matrix(r))))
                             for v, r in zip(vo_d[ok], ref[ok])])
@@ -153,11 +155,13 @@ def speed(files: list[Path], tmp: Path) -> None:
         shutil.rmtree(videos, ignore_errors=True)
         videos.mkdir()
         shutil.copy(f, videos / f.name)
-        t_none = min(run_ingest(videos, tmp / "speed_none", poses="none")[2] for _ in range(2))
+        nones = [run_ingest(videos, tmp / "speed_none", poses="none") for _ in range(2)]
+        t_none, c_none = min(r[2] for r in nones), min(r[3] for r in nones)
         runs = [run_ingest(videos, tmp / "speed_vo", poses="vo") for _ in range(2)]
-        row, t_vo = runs[0][0], min(r[2] for r in runs)
+        row, t_vo, c_vo = runs[0][0], min(r[2] for r in runs), min(r[3] for r in runs)
         print(f"\nspeed {f.name}: ingest {t_vo:.2f} s with VO ({row['pose_source']}, {row['poses_valid']} of "
-              f"{row['frames_kept']} kept frames posed) vs {t_none:.2f} s without = {t_vo / t_none:.2f}x (target <= 1.5x)")
+              f"{row['frames_kept']} kept frames posed) vs {t_none:.2f} s without = {t_vo / t_none:.2f}x (target <= 1.5x; "
+              f"CPU {c_vo / c_none:.2f}x)")
 
 
 def main() -> None:
@@ -173,22 +177,24 @@ def main() -> None:
     root = args.videos or tmp / "videos"
     make_videos(root, args.recordings, args.seconds, args.seed)
     results: dict = {}
-    times: dict = {}  # (kind, imu) -> [seconds with VO, seconds without]
+    times: dict = {}  # (kind, imu) -> [wall with VO, wall without, CPU with, CPU without]
     for kind in ("play", "push"):
         for video in sorted((root / kind).rglob("GX01*.MP4")):
-            t_none = min(run_ingest(video, tmp / "c_none", poses="none")[2] for _ in range(2))
+            nones = [run_ingest(video, tmp / "c_none", poses="none") for _ in range(2)]
+            t_none, c_none = min(r[2] for r in nones), min(r[3] for r in nones)
             for use_imu in (True, False):
-                row, frames, t_vo = run_ingest(video, tmp / "c_vo", poses="vo", vo_imu=use_imu)
+                row, frames, t_vo, c_vo = run_ingest(video, tmp / "c_vo", poses="vo", vo_imu=use_imu)
                 m = evaluate(video, frames)
                 results.setdefault((kind, use_imu), []).append(m)
-                tv = times.setdefault((kind, use_imu), [0.0, 0.0])
-                tv[0], tv[1] = tv[0] + t_vo, tv[1] + t_none
+                tv = times.setdefault((kind, use_imu), [0.0, 0.0, 0.0, 0.0])
+                tv[:] = [tv[0] + t_vo, tv[1] + t_none, tv[2] + c_vo, tv[3] + c_none]
                 print(f"{kind:4s} {video.parent.name}/{video.name} {'IMU   ' if use_imu else 'no IMU'} {fmt(m)} | "
                       f"ingest {t_vo:.2f} s vs {t_none:.2f} s without VO = {t_vo / t_none:.2f}x", flush=True)
     print("\npooled over recordings (targets: median <= 3 deg IMU / 5 no IMU, p90 <= 10, invalid < 5 %, scale <= 0.2)")
     for (kind, use_imu), ms in results.items():
-        t_vo, t_none = times[kind, use_imu]
-        print(f"  {kind:4s} {'IMU   ' if use_imu else 'no IMU'} {pooled(ms)} | ingest {t_vo / t_none:.2f}x without VO")
+        t_vo, t_none, c_vo, c_none = times[kind, use_imu]
+        print(f"  {kind:4s} {'IMU   ' if use_imu else 'no IMU'} {pooled(ms)} | ingest {t_vo / t_none:.2f}x without VO"
+              f" (CPU {c_vo / c_none:.2f}x)")
     heromode(tmp)
     speed(args.speed_files, tmp)
     shutil.rmtree(tmp, ignore_errors=True)

@@ -16,7 +16,6 @@ from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
 
-import cv2
 import numpy as np
 import pyarrow as pa
 
@@ -30,6 +29,7 @@ from playful.ingest.discover import Recording
 from playful.ingest.frame_telemetry import FrameTelemetry, frame_features, recording_telemetry
 from playful.ingest.gripper import gripper_at
 from playful.ingest.poses import FramePoses, SidecarPoses, VOPoses, no_poses, poses_for
+from playful.ingest.vo.feeder import VOFeeder
 
 log = logging.getLogger(__name__)
 Progress = Callable[[int], None]  # called with the number of frames just kept
@@ -80,6 +80,7 @@ def ingest_recording(rec: Recording, config: IngestConfig, progress: Progress | 
     """Write ``frames/<id>.parquet`` and ``state/<id>.json``; return the recording's row."""
     row = base_row(rec, config)
     spool = Spool(cat.frames_path(config.out, rec.id).with_suffix(".jpegs" + cat.PARTIAL))
+    feeder = None
     try:
         info = probe(rec.paths)
         row.update(info_columns(info))
@@ -113,6 +114,8 @@ def ingest_recording(rec: Recording, config: IngestConfig, progress: Progress | 
         row.update(status="error", error=message if str(rec.paths[0]) in message else f"{rec.paths[0]}: {message}")
         cat.frames_path(config.out, rec.id).unlink(missing_ok=True)
     finally:
+        if feeder is not None:
+            feeder.close()
         spool.path.unlink(missing_ok=True)
     cat.write_json_atomic(cat.state_path(config.out, rec.id), row)
     return row
@@ -121,78 +124,6 @@ def ingest_recording(rec: Recording, config: IngestConfig, progress: Progress | 
 def info_columns(info: VideoInfo) -> dict:
     return {"duration": info.duration, "fps": info.fps, "width": info.width, "height": info.height,
             "codec": info.codec, "bit_depth": info.bit_depth, "rotation": info.rotation, "telemetry": info.has_gpmd}
-
-
-class VOFeeder:
-    """Visual odometry fed with grayscale frames while the recording decodes (``--poses vo``).
-
-    Tracks at ``config.vo_fps`` (every decoded frame when the source is slower) plus
-    every kept frame, at ``config.vo_size`` on the short side, in display orientation
-    (the calibration describes the displayed image). IMU rotations are used unless
-    ``vo_imu`` is off or the video is turned by a quarter turn (its camera axes then
-    differ from the IMU's; a half turn is applied as such).
-    """
-
-    def __init__(self, vo, size: tuple[int, int], track_fps: float | None, label: str):
-        self.vo, self.size, self.track_fps, self.label = vo, size, track_fps, label
-
-    @classmethod
-    def create(cls, rec: Recording, info: VideoInfo, config: IngestConfig, joined) -> "VOFeeder":
-        from playful.ingest.calibration import camera_for
-        from playful.ingest.decode import output_size
-        from playful.ingest.vo import VisualOdometry, VOOptions, image_orientation, imu_rotation_source
-
-        w, h = output_size(info.width, info.height, config.vo_size)
-        camera = camera_for(rec.paths, info.width, info.height, config.calib).scaled(w, h)
-        rot = None
-        if config.vo_imu and joined is not None:
-            image = image_orientation(rec.paths, info.chapter_offsets, joined)  # stabilised video: CORI ⊗ IORI
-            if image is not None:
-                log.info("%s: VO takes the image orientation CORI x IORI (stabilised video)", rec.paths[0])
-            rot = imu_rotation_source(joined, image)
-        turns = (info.rotation // 90) % 4
-        if rot is not None and turns % 2:
-            log.warning("%s: video turned by %d degrees; VO ignores the IMU", rec.paths[0], info.rotation)
-            rot = None
-        elif rot is not None and turns == 2:
-            flip, base = np.diag([-1.0, -1.0, 1.0]), rot
-            rot = lambda t: None if (R := base(t)) is None else flip @ R @ flip  # noqa: E731
-        vo = VisualOdometry(camera, VOOptions(mask=config.mask, track_size=config.vo_size), rot)
-        track_fps = config.vo_fps if config.vo_fps < info.fps * 0.999 else None
-        return cls(vo, (w, h), track_fps, "vo+imu" if rot is not None else "vo")
-
-    def __call__(self, frame, time: float, kept: bool = True) -> None:
-        from playful.ingest.decode import quarter_turns
-
-        if not self.vo.tracker.wants(kept):
-            return
-        w, h = self.size
-        k = quarter_turns(frame.rotation)
-        size = (h, w) if k % 2 else (w, h)
-        luma = _luma(frame)
-        if luma is None:  # 10-bit and other formats: one swscale pass to 8-bit gray
-            gray = frame.reformat(*size, format="gray", interpolation="AREA").to_ndarray()
-        else:
-            gray = luma if luma.shape[::-1] == size else cv2.resize(luma, size, interpolation=cv2.INTER_AREA)
-        if k:
-            gray = np.ascontiguousarray(np.rot90(gray, k))
-        self.vo.add(gray, time, kept)
-
-    def poses(self, times: np.ndarray) -> FramePoses:
-        T, valid, quality = self.vo.finish().at(times)
-        return FramePoses(T, valid, self.label, quality)
-
-
-_LUMA_8BIT = {"yuv420p", "yuvj420p", "yuv422p", "yuvj422p", "yuv444p", "yuvj444p", "nv12", "nv21", "gray"}
-
-
-def _luma(frame) -> np.ndarray | None:
-    """The 8-bit Y plane of a decoded frame as a (h, w) view (no conversion), or None for other formats."""
-    if frame.format.name not in _LUMA_8BIT:
-        return None
-    plane = frame.planes[0]
-    rows = np.frombuffer(plane, np.uint8).reshape(plane.height, plane.line_size)
-    return np.ascontiguousarray(rows[:, :plane.width])
 
 
 def decode_to_spool(rec: Recording, info: VideoInfo, config: IngestConfig, spool: Spool,

@@ -1,0 +1,134 @@
+"""Feeding the VO while a recording decodes (``--poses vo``): grey frames at the tracking size, on a thread.
+
+The decoder hands every offered frame (``decode.kept_frames``'s ``tracker`` hook)
+to :class:`VOFeeder`, which queues it; a worker thread converts the frames the
+tracker wants to grey and runs the odometry on them, in order, so the result is
+the same as running it inline. OpenCV and the decoder release the GIL for their
+heavy work, so tracking overlaps decoding and JPEG encoding where a core is free
+(one recording, or fewer recordings than cores). The queue is short: a VO
+slower than the decoder holds the decoder back instead of piling frames up.
+"""
+
+from __future__ import annotations
+
+import logging
+import queue
+import threading
+
+import cv2
+import numpy as np
+
+from playful.ingest.calibration import camera_for
+from playful.ingest.config import IngestConfig
+from playful.ingest.decode import VideoInfo, output_size, quarter_turns
+from playful.ingest.discover import Recording
+from playful.ingest.poses import FramePoses
+from playful.ingest.vo.imu import image_orientation, imu_rotation_source
+from playful.ingest.vo.odometry import VisualOdometry, VOOptions
+
+log = logging.getLogger("playful.ingest")
+
+__all__ = ["VOFeeder"]
+
+QUEUE_FRAMES = 4  # decoded frames waiting for the VO thread
+
+
+class VOFeeder:
+    """Visual odometry fed with grayscale frames while the recording decodes (``--poses vo``).
+
+    Tracks at ``config.vo_fps`` (every decoded frame when the source is slower) plus
+    every kept frame, at ``config.vo_size`` on the short side, in display orientation
+    (the calibration describes the displayed image). IMU rotations are used unless
+    ``vo_imu`` is off or the video is turned by a quarter turn (its camera axes then
+    differ from the IMU's; a half turn is applied as such). The odometry runs on a
+    thread of its own (``threaded``; see the module docstring); :meth:`poses` or
+    :meth:`close` ends it.
+    """
+
+    def __init__(self, vo, size: tuple[int, int], track_fps: float | None, label: str, threaded: bool = True):
+        self.vo, self.size, self.track_fps, self.label = vo, size, track_fps, label
+        self._error: BaseException | None = None
+        self._queue: queue.Queue | None = None
+        self._thread: threading.Thread | None = None
+        if threaded:
+            self._queue = queue.Queue(maxsize=QUEUE_FRAMES)
+            self._thread = threading.Thread(target=self._work, name="playful-vo", daemon=True)
+            self._thread.start()
+
+    @classmethod
+    def create(cls, rec: Recording, info: VideoInfo, config: IngestConfig, joined) -> "VOFeeder":
+        w, h = output_size(info.width, info.height, config.vo_size)
+        camera = camera_for(rec.paths, info.width, info.height, config.calib).scaled(w, h)
+        rot = None
+        if config.vo_imu and joined is not None:
+            image = image_orientation(rec.paths, info.chapter_offsets, joined)  # stabilised video: CORI ⊗ IORI
+            if image is not None:
+                log.info("%s: VO takes the image orientation CORI x IORI (stabilised video)", rec.paths[0])
+            rot = imu_rotation_source(joined, image)
+        turns = (info.rotation // 90) % 4
+        if rot is not None and turns % 2:
+            log.warning("%s: video turned by %d degrees; VO ignores the IMU", rec.paths[0], info.rotation)
+            rot = None
+        elif rot is not None and turns == 2:
+            flip, base = np.diag([-1.0, -1.0, 1.0]), rot
+            rot = lambda t: None if (R := base(t)) is None else flip @ R @ flip  # noqa: E731
+        vo = VisualOdometry(camera, VOOptions(mask=config.mask, track_size=config.vo_size), rot)
+        track_fps = config.vo_fps if config.vo_fps < info.fps * 0.999 else None
+        return cls(vo, (w, h), track_fps, "vo+imu" if rot is not None else "vo")
+
+    def __call__(self, frame, time: float, kept: bool = True) -> None:
+        if self._queue is None:
+            self._add(frame, time, kept)
+            return
+        if self._error is not None:
+            raise self._error
+        self._queue.put((frame, time, kept))
+
+    def _work(self) -> None:
+        while (item := self._queue.get()) is not None:
+            if self._error is None:  # after an error, only drain: the decoder must never block
+                try:
+                    self._add(*item)
+                except BaseException as err:  # noqa: BLE001 - re-raised in the decoding thread
+                    self._error = err
+
+    def close(self) -> None:
+        """Stop the thread once it has taken every queued frame (idempotent)."""
+        if self._thread is not None:
+            self._queue.put(None)
+            self._thread.join()
+            self._thread = None
+
+    def _add(self, frame, time: float, kept: bool) -> None:
+        if not self.vo.tracker.wants(kept):
+            return
+        w, h = self.size
+        k = quarter_turns(frame.rotation)
+        size = (h, w) if k % 2 else (w, h)
+        luma = _luma(frame)
+        if luma is None:  # 10-bit and other formats: one swscale pass to 8-bit gray
+            gray = frame.reformat(*size, format="gray", interpolation="AREA").to_ndarray()
+        else:
+            gray = luma if luma.shape[::-1] == size else cv2.resize(luma, size, interpolation=cv2.INTER_AREA)
+        if k:
+            gray = np.ascontiguousarray(np.rot90(gray, k))
+        self.vo.add(gray, time, kept)
+
+    def poses(self, times: np.ndarray) -> FramePoses:
+        self.close()
+        if self._error is not None:
+            raise self._error
+        T, valid, quality = self.vo.finish().at(times)
+        return FramePoses(T, valid, self.label, quality)
+
+
+_LUMA_8BIT = {"yuv420p", "yuvj420p", "yuv422p", "yuvj422p", "yuv444p", "yuvj444p", "nv12", "nv21", "gray"}
+
+
+def _luma(frame) -> np.ndarray | None:
+    """The 8-bit Y plane of a decoded frame as a (h, w) view (no conversion), or None for other formats."""
+    if frame.format.name not in _LUMA_8BIT:
+        return None
+    plane = frame.planes[0]
+    rows = np.frombuffer(plane, np.uint8).reshape(plane.height, plane.line_size)
+    return np.ascontiguousarray(rows[:, :plane.width])

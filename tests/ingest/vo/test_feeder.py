@@ -1,0 +1,86 @@
+"""The VO feeder (playful.ingest.vo.feeder): its thread gives the inline result, passes errors on, never lingers."""
+
+from __future__ import annotations
+
+import threading
+
+import av
+import numpy as np
+import pyarrow.parquet as pq
+import pytest
+
+from playful.ingest import IngestConfig, ingest
+from playful.ingest import catalog as cat
+from playful.ingest.vo.feeder import VOFeeder
+from playful.synth import SynthConfig, synth
+
+
+@pytest.fixture(scope="module")
+def video(tmp_path_factory):
+    out = tmp_path_factory.mktemp("feeder")
+    synth(SynthConfig(out=out, kind="play", recordings=1, seconds=4, fps=10, size=(320, 240), workers=1,
+                      seed=5, env=("garage",)))
+    return out / "garage" / "GX010001.MP4"
+
+
+def vo_threads() -> list[threading.Thread]:
+    return [t for t in threading.enumerate() if t.name == "playful-vo"]
+
+
+def ingest_poses(video, out, monkeypatch, threaded: bool, imu: bool) -> dict:
+    init = VOFeeder.__init__
+    monkeypatch.setattr(VOFeeder, "__init__", lambda self, *a, **k: init(self, *a, **(k | {"threaded": threaded})))
+    summary = ingest(IngestConfig(videos=video, out=out, fps=5, size=64, poses="vo", workers=1, vo_imu=imu))
+    (row,) = summary.rows
+    assert row["status"] == "ok", row["error"]
+    return pq.read_table(cat.frames_path(out, row["id"]), columns=["pose", "pose_valid", "pose_quality"]).to_pydict()
+
+
+@pytest.mark.parametrize("imu", [True, False])
+def test_threaded_feeding_gives_exactly_the_inline_poses(video, tmp_path, monkeypatch, imu):
+    threaded = ingest_poses(video, tmp_path / "t", monkeypatch, True, imu)
+    inline = ingest_poses(video, tmp_path / "i", monkeypatch, False, imu)
+    assert sum(threaded["pose_valid"]) >= 15
+    assert threaded == inline
+    assert not vo_threads()
+
+
+class _FailingVO:
+    """Stands in for VisualOdometry: takes two frames, then fails like a bad frame would."""
+
+    class tracker:
+        @staticmethod
+        def wants(kept):
+            return True
+
+    def __init__(self):
+        self.seen = []
+
+    def add(self, gray, time, kept):
+        if len(self.seen) == 2:
+            raise ValueError("VO frame (48, 64) does not match the camera 240x320")
+        self.seen.append(time)
+
+
+def test_an_error_on_the_vo_thread_reaches_the_decoder_and_the_thread_ends():
+    frame = av.VideoFrame.from_ndarray(np.zeros((48, 64, 3), np.uint8), format="rgb24").reformat(format="yuv420p")
+    vo = _FailingVO()
+    feeder = VOFeeder(vo, (64, 48), None, "vo", threaded=True)
+    with pytest.raises(ValueError, match="does not match the camera"):
+        for i in range(50):  # the error surfaces a few frames later, or at the latest in poses()
+            feeder(frame, i / 10, True)
+        feeder.poses(np.arange(50) / 10)
+    feeder.close()
+    assert vo.seen == [0.0, 0.1] and not vo_threads()
+
+
+def test_a_recording_that_fails_mid_decode_leaves_no_vo_thread(video, tmp_path, monkeypatch):
+    def broken(*args, **kwargs):
+        yield from ()
+        raise RuntimeError("decoder fell over")
+
+    monkeypatch.setattr("playful.ingest.pipeline.kept_frames", broken)
+    summary = ingest(IngestConfig(videos=video, out=tmp_path / "c", fps=5, size=64, poses="vo", workers=1))
+    (row,) = summary.rows
+    assert row["status"] == "error" and "decoder fell over" in row["error"]
+    assert not vo_threads()
