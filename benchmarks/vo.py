@@ -19,9 +19,10 @@ recording and pooled over each kind (steps of all recordings together):
   ``--speed-files`` (default: benchmarks/ingest.py's cached 1080p30 H.264 video).
 
 Targets (issue 4): median <= 3 deg with IMU, <= 5 without; p90 <= 10; < 5 % invalid;
-scale median <= 0.2. Then, on ``../shared/fixtures/gopro/max-heromode.mp4``
-(real, no translation truth), VO rotation deltas without IMU against the
-camera's CORI deltas between kept frames.
+scale median <= 0.2. Then, on the real files ``../shared/fixtures/gopro/max-heromode.mp4``
+and ``karma.mp4`` (no translation truth), VO rotation deltas without IMU against
+the IMU rotation VO uses with it (CORI x IORI on the stabilised MAX file, GYRO on
+the HERO5), and against CORI alone where there is one.
 """
 
 from __future__ import annotations
@@ -43,7 +44,9 @@ from playful.ingest.poses import poses_at
 from playful.ingest.trajectories import read_trajectory
 from playful.ingest.vo.metrics import pose_metrics
 
-FIXTURE = Path(__file__).resolve().parents[1].parent / "shared" / "fixtures" / "gopro" / "max-heromode.mp4"
+FIXTURES = Path(__file__).resolve().parents[1].parent / "shared" / "fixtures" / "gopro"
+REAL_FILES = {"max-heromode.mp4": "GoPro MAX in HERO mode, 848x480 H.264 29.97 fps, stabilised, CORI and IORI",
+              "karma.mp4": "HERO5 Black on the Karma drone, 854x480 H.264 29.97 fps, GYRO only"}
 
 
 def make_videos(root: Path, recordings: int, seconds: float, seed: int) -> None:
@@ -102,39 +105,46 @@ def _deltas(R: np.ndarray) -> np.ndarray:
     return np.array([matrix_to_rotvec(R[i].T @ R[i + 1]) for i in range(len(R) - 1)])
 
 
-def heromode(tmp: Path) -> None:
-    """Real file: VO rotation deltas (no IMU) against CORI and against the stabilised image, CORI x IORI."""
-    from playful.ingest.frame_telemetry import recording_telemetry, sample
+def real_file(tmp: Path, path: Path, about: str) -> None:
+    """A real GoPro file (no translation truth): VO rotation deltas without IMU against the IMU
+    rotation VO uses with it (CORI x IORI on stabilised video, else CORI, else integrated GYRO),
+    and against CORI alone where there is one; ingest time with and without VO."""
     from playful.geometry import quat_slerp, rotvec_to_matrix
-    from playful.ingest.vo import image_orientation
+    from playful.ingest.frame_telemetry import recording_telemetry, sample
 
-    if not FIXTURE.is_file():
-        print(f"\n{FIXTURE} not found; real-file rotation check skipped")
+    if not path.is_file():
+        print(f"\n{path} not found; real-file check skipped")
         return
     videos = tmp / "real"
-    videos.mkdir(exist_ok=True)
-    shutil.copy(FIXTURE, videos / FIXTURE.name)
-    print(f"\nreal file {FIXTURE.name} (848x480 H.264 29.97 fps, stabilised; no --calib: the GoPro Wide approximation)")
+    shutil.rmtree(videos, ignore_errors=True)
+    videos.mkdir()
+    shutil.copy(path, videos / path.name)
+    print(f"\nreal file {path.name} ({about}; no --calib: the GoPro Wide approximation)")
     t_none, c_none = run_ingest(videos, tmp / "real_none", poses="none")[2:]
     runs = {imu: run_ingest(videos, tmp / f"real_{imu}", poses="vo", vo_imu=imu) for imu in (False, True)}
-    frames = runs[False][1]
-    times = np.array(frames["time"])
-    joined = recording_telemetry([videos / FIXTURE.name], [0.0])
-    cori = quat_to_matrix(sample(joined.orientation, times, quat_slerp, width=4))
-    image = quat_to_matrix(sample(image_orientation([videos / FIXTURE.name], [0.0], joined), times, quat_slerp, width=4))
-    refs = {"CORI": _deltas(cori), "CORI x IORI (image)": _deltas(image)}
+    with_imu = runs[True][1]
+    rows = lambda fr: np.array([r if r is not None else [np.nan] * 3 for r in fr["rot_delta"][:-1]])  # noqa: E731
+    refs = {f"IMU rotation ({runs[True][0]['pose_source']})": rows(with_imu)}
+    joined = recording_telemetry([videos / path.name], [0.0])
+    if joined is not None and joined.orientation is not None:
+        cori = quat_to_matrix(sample(joined.orientation, np.array(with_imu["time"]), quat_slerp, width=4))
+        refs["CORI alone"] = _deltas(cori)
     for imu, (_, fr, el, cpu) in runs.items():
         ok = np.array(fr["action_valid"], bool)[:-1]
-        vo_d = np.array([r if r is not None else [np.nan] * 3 for r in fr["rot_delta"][:-1]])
         print(f"  VO {'with' if imu else 'without'} IMU: {ok.sum()} valid steps of {len(ok)}, pose_valid "
               f"{100 * np.mean(fr['pose_valid']):.0f} %, ingest {el:.2f} s vs {t_none:.2f} s without VO "
               f"= {el / t_none:.2f}x (CPU {cpu / c_none:.2f}x)")
-        for name, ref in refs.items():
-            err = np.array([np.degrees(np.linalg.norm(matrix_to_rotvec(rotvec_to_matrix(v).T @ rotvec_to_matrix(r))))
-                            for v, r in zip(vo_d[ok], ref[ok])])
-            mag = np.degrees(np.linalg.norm(ref[ok], axis=1))
-            print(f"    vs {name:20s}: its deltas median {np.median(mag):.2f} deg (p90 {np.percentile(mag, 90):.2f}); "
-                  f"|VO - it| median {np.median(err):.2f} deg, p90 {np.percentile(err, 90):.2f}, max {err.max():.2f}")
+    vo_d = rows(runs[False][1])
+    for name, ref in refs.items():
+        ok = np.isfinite(vo_d).all(1) & np.isfinite(ref).all(1)
+        if not ok.any():
+            continue
+        err = np.array([np.degrees(np.linalg.norm(matrix_to_rotvec(rotvec_to_matrix(v).T @ rotvec_to_matrix(r))))
+                        for v, r in zip(vo_d[ok], ref[ok])])
+        mag = np.degrees(np.linalg.norm(ref[ok], axis=1))
+        print(f"    VO without IMU vs {name:26s}: its deltas median {np.median(mag):.2f} deg (p90 "
+              f"{np.percentile(mag, 90):.2f}); |VO - it| median {np.median(err):.2f} deg, p90 "
+              f"{np.percentile(err, 90):.2f}, max {err.max():.2f} over {ok.sum()} steps")
     a0, a1 = (np.array([r if r is not None else [np.nan] * 3 for r in runs[i][1]["action"]]) for i in (False, True))
     both = np.isfinite(a0).all(1) & np.isfinite(a1).all(1) & (np.linalg.norm(a0, axis=1) > 0.05) \
         & (np.linalg.norm(a1, axis=1) > 0.05)
@@ -195,7 +205,8 @@ def main() -> None:
         t_vo, t_none, c_vo, c_none = times[kind, use_imu]
         print(f"  {kind:4s} {'IMU   ' if use_imu else 'no IMU'} {pooled(ms)} | ingest {t_vo / t_none:.2f}x without VO"
               f" (CPU {c_vo / c_none:.2f}x)")
-    heromode(tmp)
+    for name, about in REAL_FILES.items():
+        real_file(tmp, FIXTURES / name, about)
     speed(args.speed_files, tmp)
     shutil.rmtree(tmp, ignore_errors=True)
 
