@@ -1,7 +1,7 @@
 """Visual odometry: IMU axis convention, accuracy on a small synthetic recording, failures, mask, auto.
 
 Accuracy bounds: with IMU the benchmark's targets (median <= 3 deg, p90 <= 10,
-< 5 % invalid, scale <= 0.2; measured here 1.1 / 2.0 deg, 0 %, 0.013). Without
+< 5 % invalid, scale <= 0.2; measured here 0.76 / 1.55 deg, 0 %, 0.020). Without
 IMU also the benchmark's targets (median <= 5 deg, p90 <= 10, < 5 % invalid, scale
 <= 0.2; measured 2.7 / 5.9 deg, 3.3 % (1 of 30 kept frames), 0.025; before the
 bundle adjustment 4.1 / 15.8 deg). The recording is small (320x240, 6 s, 13 moving
@@ -212,3 +212,145 @@ def test_real_stabilised_video_turns_with_cori_times_iori(gopro_dir, tmp_path):
         delta = np.einsum("nji,njk->nik", R[:-1], R[1:])[ok]
         errors[name] = np.median(angle_deg(np.einsum("nji,njk->nik", vo, delta)))
     assert errors["image"] < 0.3 and errors["CORI"] > 1.0, errors  # measured 0.10 and 1.6 deg
+
+
+# ---- the state machine on exact synthetic correspondences (no images: fast) --------------------------
+
+def _scene_vo(imu: bool):
+    cam = approximate_camera(320, 240)
+    return VisualOdometry(cam, VOOptions(mask=None, use_imu=imu), (lambda t: np.eye(3)) if imu else None)
+
+
+def _feed(vo, t, C, ids, X, imu: bool):
+    """One frame seeing points ``X`` (ids ``ids``) from centre ``C``, camera axes = world axes."""
+    from playful.ingest.vo.odometry import _Frame
+
+    Y = X - C
+    xn = Y[:, :2] / Y[:, 2:3]
+    fr = _Frame(float(t), np.asarray(ids, np.int64), xn, np.eye(3) if imu else None, segment=vo.segment)
+    vo.frames.append(fr)
+    vo._step(fr)
+    return fr
+
+
+def _step_errors(vo, Cs):
+    est = np.array([f.C if f.valid else np.full(3, np.nan) for f in vo.frames])
+    valid = np.array([f.valid for f in vo.frames])
+    a, b = np.diff(est, axis=0), np.diff(np.asarray(Cs), axis=0)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        cos = np.sum(a * b, 1) / np.linalg.norm(a, axis=1) / np.linalg.norm(b, axis=1)
+    return valid, np.degrees(np.arccos(np.clip(np.nan_to_num(cos, nan=-1.0), -1, 1))), np.linalg.norm(a, axis=1)
+
+
+def test_a_replaced_map_starts_at_the_last_posed_frame():
+    """With IMU, all landmarks leave the view at once (their tracks end; new tracks began a frame
+    before): the new map starts from the last posed frame, so the step into the frame that lost
+    the map follows the motion (it used to be a zero step: a first view at the previous centre)."""
+    rng = np.random.default_rng(0)
+    vo = _scene_vo(True)
+    A = rng.uniform([-3, -2, 3], [3, 2, 6], (150, 3))
+    B = A + [0, 0, 0.2]  # another set of points, new tracks
+    Cs = [np.array([0.04 * i, 0.0, 0.0]) for i in range(25)]
+    for i, C in enumerate(Cs):
+        ids, X = [], []
+        if i < 12:
+            ids += list(range(150)); X += [A]
+        if i >= 11:
+            ids += list(range(1000, 1150)); X += [B]
+        _feed(vo, 0.2 * i, C, ids, np.concatenate(X), True)
+    vo.finish()
+    valid, err, length = _step_errors(vo, Cs)
+    assert vo.maps >= 2 and valid.all()
+    moving = np.arange(len(err)) >= 2  # the first steps wait for the first map
+    assert err[moving].max() < 5.0, err
+    assert length[12] > 0.5 * np.median(length[moving])  # the step into the frame that lost its map
+
+
+def test_waiting_frames_keep_a_rotation_pose_when_the_new_map_cannot_place_them(monkeypatch):
+    """Frames a rotation placed while the map waited (valid, zero steps) stay valid when PnP on the
+    map that starts later fails for them, instead of turning invalid; with IMU those whose parallax
+    to the first view exceeds STILL_PX are moved along the baseline in proportion to it."""
+    rng = np.random.default_rng(1)
+    vo = _scene_vo(True)
+    X = rng.uniform([-3, -2, 3], [3, 2, 6], (150, 3))
+    ids = np.arange(150)
+    Cs = [np.zeros(3)] * 4 + [np.array([0.05 * i, 0, 0]) for i in range(1, 8)]
+    real = vo._localise
+
+    def pending_fails(fr, keyframes=True, prev=None):
+        if not keyframes:  # a waiting frame placed on the new map: PnP finds no solution
+            fr.valid = False
+            return None
+        return real(fr, keyframes, prev)
+
+    monkeypatch.setattr(vo, "_localise", pending_fails)
+    for i, C in enumerate(Cs):
+        _feed(vo, 0.2 * i, C, ids, X, True)
+    track = vo.finish()
+    assert vo.maps == 1 and track.valid.all()
+    C = track.T_wc[:, :3, 3]
+    # the still frames, and frame 4 (parallax under STILL_PX), keep the first view's centre; frames 5
+    # and 6 go along the baseline to the second view (7) as far as their parallax says (true: 1/2, 3/4)
+    assert np.allclose(C[:5], 0) and np.allclose(C[5:7], np.outer([0.5, 0.75], C[7]), atol=0.02 * C[7, 0])
+
+
+
+def test_an_initialisation_that_times_out_goes_on_from_its_latest_placed_frame(monkeypatch):
+    """With IMU: the camera stands still 3.6 s (zero steps a rotation explains), then moves while the
+    two-view solution fails until INIT_TIMEOUT_S has passed (frame 38 waits, the timeout). The
+    initialisation goes on from the latest frame a rotation placed (37), not from a fresh first view
+    at the next frame (39, at the previous centre: a zero step while the camera moves), so every step
+    from 39 on follows the motion; the frames before the new map's first view that kept its centre
+    get poses on the new map."""
+    import playful.ingest.vo.odometry as od
+
+    rng = np.random.default_rng(3)
+    vo = _scene_vo(True)
+    X = rng.uniform([-3, -2, 3], [3, 2, 6], (150, 3))
+    ids = np.arange(150)
+    Cs = [np.zeros(3)] * 36 + [np.array([0.08 * i, 0, 0.02 * i]) for i in range(1, 15)]
+    real = od.translation_known_rotation
+
+    def fails_early(x1, x2, R21, thr):
+        t, inl = real(x1, x2, R21, thr)
+        return (None, np.zeros(len(x1), bool)) if vo.frames[-1].time < 3.85 else (t, inl)
+
+    monkeypatch.setattr(od, "translation_known_rotation", fails_early)
+    for i, C in enumerate(Cs):
+        _feed(vo, 0.1 * i, C, ids, X, True)
+    track = vo.finish()
+    assert vo.maps == 1 and not track.valid[38] and track.valid[39:].all()
+    C = track.T_wc[:, :3, 3]
+    assert np.linalg.norm(C[39] - C[37]) > 0.1 * np.linalg.norm(C[41] - C[40])
+    valid, err, length = _step_errors(vo, Cs)
+    assert err[39:].max() < 5.0 and valid[39:].all(), err[39:]
+    # frames 36 and 37 moved too little for a map (zero steps from the rotation-only rule); once the
+    # map that starts at 37 exists they see it, and PnP on it places them: their steps follow the motion
+    assert err[35:37].max() < 5.0 and np.allclose(C[:36], 0), err[35:37]
+
+
+def test_a_map_that_starts_after_a_still_stretch_keeps_the_scale():
+    """With IMU: the camera walks, stops (its landmarks leave the view, the map is lost), stands 2 s,
+    walks on at the same speed. The new map's baseline prior is the recent speed over the time the
+    camera moved (from the waiting frames' parallax), not over the whole wait: steps keep their length
+    (it used to be 1.8x, the speed prior over 2 s split with the scene-distance prior)."""
+    rng = np.random.default_rng(4)
+    vo = _scene_vo(True)
+    A = rng.uniform([-3, -2, 3], [3, 2, 6], (150, 3))
+    B = A + [0.0, 0.0, 0.2]
+    Cs = [np.array([0.05 * i, 0.0, 0.0]) for i in range(15)] + [np.array([0.7, 0.0, 0.0])] * 10 \
+        + [np.array([0.7 + 0.05 * i, 0.0, 0.02 * i]) for i in range(1, 12)]
+    for i, C in enumerate(Cs):
+        ids, X = [], []
+        if i < 15:
+            ids += list(range(150)); X += [A]
+        if i >= 14:
+            ids += list(range(1000, 1150)); X += [B]
+        _feed(vo, 0.2 * i, C, ids, np.concatenate(X), True)
+    vo.finish()
+    valid, err, length = _step_errors(vo, Cs)
+    true = np.linalg.norm(np.diff(np.array(Cs), axis=0), axis=1)
+    assert vo.maps == 2 and valid.all()
+    before, after = np.median(length[5:14] / true[5:14]), np.median(length[25:] / true[25:])
+    assert 0.8 < after / before < 1.25, (before, after)
+    assert err[25:].max() < 5.0 and np.all(length[15:24] == 0)  # the still stretch: zero steps

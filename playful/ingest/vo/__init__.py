@@ -34,9 +34,12 @@ from their predicted positions, or many were lost), and always without IMU
    correspondence gives ``t . (R x1 x x2) = 0``, a 2-point RANSAC + linear least
    squares problem (sign by cheirality); without IMU the essential matrix.
    Inliers are triangulated into landmarks; the frames in between get PnP poses
-   on the new map. Frames whose motion a pure rotation explains (the IMU's, or
-   without IMU the nearest rotation to a homography) keep the first frame's
-   centre: a camera that only turns makes zero steps, not noise. Without IMU, a
+   on the new map, and so do the frames just before the first view that a rotation
+   left at its centre (``RELOCALISE_FRAMES`` at most; the camera may have started to
+   move while an earlier first view's tracks died out) where they see the new map,
+   which is then shifted so that the earliest of them keeps its centre. Frames
+   whose motion a pure rotation explains (the IMU's, or without IMU the nearest
+   rotation to a homography) keep the first frame's centre: a camera that only turns makes zero steps, not noise. Without IMU, a
    frame whose motion that rotation explains to within ``INIT_PX_NO_IMU`` never
    starts a map: the essential matrix is then near-degenerate, and a map built on
    its noise would misdirect the actions that follow.
@@ -55,9 +58,13 @@ from their predicted positions, or many were lost), and always without IMU
 5. **Pauses**: a frame whose rotation-compensated median flow to the previous
    frame is below ``PAUSE_PX`` keeps the previous centre (a zero step).
 6. **Losing the map** (too few landmarks in view after a fast turn) with IMU
-   rotations: a new map starts at the current pose in the same segment, its scale
-   taken from landmarks of the old map seen again (median depth ratio), else from
-   the old map's median landmark distance, else from the recent speed.
+   rotations: a new map starts in the same segment, its first view the last posed
+   frame (the frame that lost the map waits like any other, so the step into it
+   is not forced to zero), its scale taken from landmarks of the old map seen
+   again (median depth ratio), else from the old map's median landmark distance
+   combined with the recent speed over the time the camera moved since the first
+   view (the waiting frames' parallax to it, extrapolated back to zero, tells a
+   still stretch from motion).
    **Failures** (too few tracks or inliers: blur, a white wall; without IMU, a
    lost map): the frame gets ``valid = False``, VO re-initialises in a new
    segment, and frames of different segments never form a valid action
@@ -68,9 +75,14 @@ from their predicted positions, or many were lost), and always without IMU
    still shares tracks with the current one: without IMU the latest (a fresh first
    view would carry the last rotation into the turn), with IMU the earliest, so that
    the frames after it, which the rotation gave zero steps while the camera may
-   have started to move, get poses on the new map. An initialisation that cannot succeed for
-   ``INIT_TIMEOUT_S`` restarts; its waiting frames stay invalid unless a rotation
-   explained their motion. Nothing here raises for bad video.
+   have started to move, get poses on the new map. Waiting frames whose PnP on the
+   new map fails keep the pose a rotation gave them, if any; with IMU, where their
+   compensated parallax to the first view exceeds ``STILL_PX``, moved along the
+   baseline to the second view in proportion to that parallax. An initialisation that
+   cannot succeed for ``INIT_TIMEOUT_S`` restarts from its latest waiting frame a
+   rotation placed (a fresh first view at the next frame would be a zero step into
+   it); its other waiting frames stay invalid unless a rotation explained their
+   motion. Nothing here raises for bad video.
 7. **Refinement** (no IMU; ``bundle``): at :meth:`VisualOdometry.finish` the whole
    recording is known, so every segment's poses and landmarks (those seen at least
    ``BA_MIN_VIEWS`` times) are refined together by bundle adjustment (robust

@@ -52,6 +52,7 @@ BA_MIN_VIEWS = 3       # observations of a landmark that enter the bundle adjust
 BA_WINDOW = 60         # poses per bundle adjustment (a segment is refined in overlapping windows)
 BA_OVERLAP = 15        # ... of which the first are held from the window before
 BA_HUBER_PX = 0.5      # px where the bundle adjustment's loss turns linear: about twice the KLT noise
+RELOCALISE_FRAMES = 30  # at most this many frames before a new map's first view are placed on it
 INIT_TIMEOUT_S = 3.0   # pending frames of an initialisation that never succeeds become invalid
 
 
@@ -113,6 +114,7 @@ class _Frame:
     quality: float = float("nan")
     segment: int = 0
     R_rel: np.ndarray | None = None  # a waiting frame's rotation from the map's first view (no IMU)
+    par: tuple | None = None         # (first view, compensated parallax to it, px) of a waiting frame
 
 
 @dataclass
@@ -232,7 +234,11 @@ class VisualOdometry:
             for p in self.pending:
                 if not p.valid and p.R_rel is not None and k.valid:
                     p.R, p.C, p.valid, p.quality = k.R @ p.R_rel.T, k.C.copy(), True, 0.0
-            self.init_frame, self.pending = None, []
+            # on a timeout the latest placed waiting frame becomes the first view: a fresh one at the
+            # next frame would be a zero step into it by construction, even when the camera moves
+            roll = None if force else next((p for p in reversed(self.pending)
+                                            if p.valid and p.segment == self.segment), None)
+            self.init_frame, self.pending = roll, []
 
     def _step(self, fr: _Frame) -> None:
         if len(fr.ids) < MIN_TRACKS:
@@ -312,7 +318,8 @@ class VisualOdometry:
         imu = k.R_imu is not None and fr.R_imu is not None
         if imu:
             R21 = fr.R_imu.T @ k.R_imu  # X2 = R21 X1 + t21
-            if self._parallax_px(x1, x2, R21) < self.init_px:
+            fr.par = (k, self._parallax_px(x1, x2, R21))
+            if fr.par[1] < self.init_px:
                 self._rotation_only(fr, R21, support)
                 return
             t21, inl = translation_known_rotation(x1, x2, R21, self.ransac)
@@ -359,7 +366,7 @@ class VisualOdometry:
             C1 = last.C.copy() if last is not None else np.zeros(3)
             R1 = k.R_imu if imu else (last.R.copy() if last is not None else np.eye(3))
         first_map = not self.speeds and self.last_speed == 1.0 and self.segment == 0 and not self.maps
-        baseline = 1.0 if first_map else max(self._speed_guess() * (fr.time - k.time), 1e-9)
+        baseline = 1.0 if first_map else max(self._speed_guess() * self._moving_time(k, fr), 1e-9)
         self.maps += 1
         R2 = R1 @ R21.T
         C2 = C1 - baseline * (R2 @ t21)
@@ -393,10 +400,71 @@ class VisualOdometry:
         pending, self.pending, self.init_frame = self.pending, [], None
         prev = k
         for p in pending:  # frames between the two views: PnP on the new map
+            before = (p.R, p.C, p.valid, p.quality)
             self._localise(p, keyframes=False, prev=prev)
+            if not p.valid and before[2]:  # a rotation placed it: that pose stands, moved along the
+                p.R, p.C, p.valid, p.quality = before  # baseline as far as its parallax says (IMU)
+                if (p.par is not None and p.par[0] is k and fr.par is not None and fr.par[0] is k
+                        and p.par[1] > self.still_px):
+                    p.C = k.C + min(p.par[1] / fr.par[1], 1.0) * (fr.C - k.C)
             if p.valid:
                 prev = p
+        self._relocalise_before(k, pending)
         self._record_speed(prev, fr)
+
+    def _relocalise_before(self, k: _Frame, pending: list[_Frame]) -> None:
+        """Frames just before a new map's first view ``k`` that keep its centre (zero steps a
+        rotation gave them: the camera may have started to move while an earlier first view's tracks
+        died out, or before a timeout) and see the new map: their poses by PnP on it, the map shifted
+        so that the earliest of them keeps its centre (a zero step into it, none after)."""
+        i = next((j for j in range(len(self.frames) - 1, -1, -1) if self.frames[j] is k), None)
+        if i is None or k.C is None:
+            return
+        run, nxt = [], k
+        try:
+            for f in reversed(self.frames[max(0, i - RELOCALISE_FRAMES):i]):
+                if not (f.valid and f.segment == k.segment and f.C is not None and np.array_equal(f.C, k.C)):
+                    break
+                saved = (f.R, f.C, f.valid, f.quality)
+                self._localise(f, keyframes=False, prev=nxt)
+                if not f.valid:
+                    f.R, f.C, f.valid, f.quality = saved
+                    break
+                run.append((f, saved))
+                nxt = f
+        except cv2.error as err:  # a degenerate configuration: these frames keep their rotation poses
+            log.debug("VO frame at %.3f s: %s", f.time, err)
+            f.R, f.C, f.valid, f.quality = saved
+            for g, before in run:
+                g.R, g.C, g.valid, g.quality = before
+            return
+        if not run:
+            return
+        first, C0 = run[-1][0], run[-1][1][1]
+        o = C0 - first.C
+        for f in [r for r, _ in run] + [k, self.kf] + [p for p in pending if p.valid]:
+            f.C = f.C + o
+        for t in self.landmarks:
+            self.landmarks[t] = self.landmarks[t] + o
+            self.points[(self.maps, t)] = self.landmarks[t]
+        for a in self.anchors.values():
+            a.C = a.C + o
+        self.map_first[self.maps] = first  # the bundle adjustment links the maps there
+
+    def _moving_time(self, k: _Frame, fr: _Frame) -> float:
+        """How long the camera moved between the first view ``k`` and ``fr``, for the speed prior of a
+        new map's baseline: the whole interval, unless the waiting frames' parallax to ``k`` says that
+        the camera stood still for part of it (parallax grows with the distance from ``k``: from the
+        latest frame at no more than half of ``fr``'s, extrapolated back to zero)."""
+        dt = fr.time - k.time
+        if fr.par is None or fr.par[0] is not k or fr.par[1] <= 0:
+            return dt
+        P = fr.par[1]
+        a = next((p for p in reversed(self.pending) if p.par is not None and p.par[0] is k
+                  and p.par[1] <= 0.5 * P), None)
+        if a is None:
+            return dt
+        return float(np.clip((fr.time - a.time) * P / max(P - a.par[1], 1e-9), 0.0, dt))
 
     def _wait(self, fr: _Frame) -> None:
         self.pending.append(fr)
@@ -409,7 +477,10 @@ class VisualOdometry:
         vis = [(j, self.landmarks[int(i)]) for j, i in enumerate(fr.ids) if int(i) in self.landmarks]
         # well-triangulated landmarks only, when there are enough: short-baseline depths are noisy
         if len(vis) < self.min_landmarks:
-            self._lost_map(fr, prev, f"{len(vis)} landmarks visible")
+            if keyframes:
+                self._lost_map(fr, prev, f"{len(vis)} landmarks visible")
+            else:
+                fr.valid = False
             return
         idx = np.array([j for j, _ in vis])
         X = np.array([x for _, x in vis])
@@ -487,7 +558,11 @@ class VisualOdometry:
             self.old_landmarks = self.landmarks
             self.old_depth = self.last_depth
             self.landmarks, self.anchors, self.kf, self.kf_visible = {}, {}, None, 0
-            self._start(fr)
+            # the new map's first view is the last posed frame, not this one: a first view here
+            # would keep the previous centre, a zero step while the camera moves; this frame waits
+            # (a rotation-only step, or a pose on the new map once it starts)
+            self.init_frame, self.pending = prev, []
+            self._initialise(fr)
             return
         self._fail(fr, reason)
 
