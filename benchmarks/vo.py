@@ -105,6 +105,14 @@ def _deltas(R: np.ndarray) -> np.ndarray:
     return np.array([matrix_to_rotvec(R[i].T @ R[i + 1]) for i in range(len(R) - 1)])
 
 
+def folder_with(video: Path, folder: Path) -> Path:
+    """A fresh folder holding a copy of one video (ingest takes folders; the fixtures are read-only)."""
+    shutil.rmtree(folder, ignore_errors=True)
+    folder.mkdir()
+    shutil.copy(video, folder / video.name)
+    return folder
+
+
 def real_file(tmp: Path, path: Path, about: str) -> None:
     """A real GoPro file (no translation truth): VO rotation deltas without IMU against the IMU
     rotation VO uses with it (CORI x IORI on stabilised video, else CORI, else integrated GYRO),
@@ -115,10 +123,7 @@ def real_file(tmp: Path, path: Path, about: str) -> None:
     if not path.is_file():
         print(f"\n{path} not found; real-file check skipped")
         return
-    videos = tmp / "real"
-    shutil.rmtree(videos, ignore_errors=True)
-    videos.mkdir()
-    shutil.copy(path, videos / path.name)
+    videos = folder_with(path, tmp / "real")
     print(f"\nreal file {path.name} ({about}; no --calib: the GoPro Wide approximation)")
     t_none, c_none = run_ingest(videos, tmp / "real_none", poses="none")[2:]
     runs = {imu: run_ingest(videos, tmp / f"real_{imu}", poses="vo", vo_imu=imu) for imu in (False, True)}
@@ -161,10 +166,7 @@ def speed(files: list[Path], tmp: Path) -> None:
         if not f.is_file():
             print(f"\n{f} not found (run benchmarks/ingest.py once to make it); speed check skipped")
             continue
-        videos = tmp / "speed"
-        shutil.rmtree(videos, ignore_errors=True)
-        videos.mkdir()
-        shutil.copy(f, videos / f.name)
+        videos = folder_with(f, tmp / "speed")
         nones = [run_ingest(videos, tmp / "speed_none", poses="none") for _ in range(2)]
         t_none, c_none = min(r[2] for r in nones), min(r[3] for r in nones)
         runs = [run_ingest(videos, tmp / "speed_vo", poses="vo") for _ in range(2)]
