@@ -7,6 +7,9 @@ the same as running it inline. OpenCV and the decoder release the GIL for their
 heavy work, so tracking overlaps decoding and JPEG encoding where a core is free
 (one recording, or fewer recordings than cores). The queue is short: a VO
 slower than the decoder holds the decoder back instead of piling frames up.
+Both threads only read a decoded frame, and PyAV (>= 16) keeps one swscale
+context per thread, so converting it here while the decoder's thread encodes
+its JPEG is safe.
 """
 
 from __future__ import annotations
