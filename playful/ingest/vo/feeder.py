@@ -7,9 +7,10 @@ the same as running it inline. OpenCV and the decoder release the GIL for their
 heavy work, so tracking overlaps decoding and JPEG encoding where a core is free
 (one recording, or fewer recordings than cores). The queue is short: a VO
 slower than the decoder holds the decoder back instead of piling frames up.
-Both threads only read a decoded frame, and PyAV (>= 16) keeps one swscale
-context per thread, so converting it here while the decoder's thread encodes
-its JPEG is safe.
+Both threads only read a decoded frame's planes. A frame that needs swscale
+(10-bit and other formats without an 8-bit Y plane) is converted before it is
+queued: older PyAV releases kept one swscale context per frame, which the two
+threads would then share.
 """
 
 from __future__ import annotations
@@ -85,6 +86,8 @@ class VOFeeder:
             return
         if self._error is not None:
             raise self._error
+        if frame.format.name not in _LUMA_8BIT:
+            frame = self._grey(frame)
         self._queue.put((frame, time, kept))
 
     def _work(self) -> None:
@@ -105,6 +108,11 @@ class VOFeeder:
     def _add(self, frame, time: float, kept: bool) -> None:
         if not self.vo.tracker.wants(kept):
             return
+        gray = frame if isinstance(frame, np.ndarray) else self._grey(frame)
+        self.vo.add(gray, time, kept)
+
+    def _grey(self, frame) -> np.ndarray:
+        """A decoded frame as 8-bit grey at the tracking size, turned upright."""
         w, h = self.size
         k = quarter_turns(frame.rotation)
         size = (h, w) if k % 2 else (w, h)
@@ -113,9 +121,7 @@ class VOFeeder:
             gray = frame.reformat(*size, format="gray", interpolation="AREA").to_ndarray()
         else:
             gray = luma if luma.shape[::-1] == size else cv2.resize(luma, size, interpolation=cv2.INTER_AREA)
-        if k:
-            gray = np.ascontiguousarray(np.rot90(gray, k))
-        self.vo.add(gray, time, kept)
+        return np.ascontiguousarray(np.rot90(gray, k)) if k else gray
 
     def poses(self, times: np.ndarray) -> FramePoses:
         self.close()

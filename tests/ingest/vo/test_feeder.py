@@ -45,6 +45,17 @@ def test_threaded_feeding_gives_exactly_the_inline_poses(video, tmp_path, monkey
     assert not vo_threads()
 
 
+def test_a_10_bit_video_is_fed_the_same_way(tmp_path, monkeypatch):
+    """Frames without an 8-bit Y plane are converted before they are queued; the poses do not change."""
+    from tests.ingest.test_decode import write_video
+
+    (tmp_path / "v").mkdir()
+    video = write_video(tmp_path / "v" / "hevc.mp4", 30, 160, 120, codec="libx265", pix_fmt="yuv420p10le")
+    threaded = ingest_poses(video, tmp_path / "t", monkeypatch, True, False)
+    inline = ingest_poses(video, tmp_path / "i", monkeypatch, False, False)
+    assert len(threaded["pose_valid"]) == 15 and threaded == inline
+
+
 class _FailingVO:
     """Stands in for VisualOdometry: takes two frames, then fails like a bad frame would."""
 
