@@ -83,7 +83,7 @@ from their predicted positions, or many were lost), and always without IMU
    rotation placed (a fresh first view at the next frame would be a zero step into
    it); its other waiting frames stay invalid unless a rotation explained their
    motion. Nothing here raises for bad video.
-7. **Refinement** (no IMU; ``bundle``): at :meth:`VisualOdometry.finish` the whole
+7. **Refinement** (no IMU; ``refine``, ``bundle``): at :meth:`VisualOdometry.finish` the whole
    recording is known, so every segment's poses and landmarks (those seen at least
    ``BA_MIN_VIEWS`` times) are refined together by bundle adjustment (robust
    reprojection error, Levenberg-Marquardt with the points eliminated), in
@@ -99,9 +99,11 @@ Monocular scale is unknown: VO positions are in arbitrary units (the first
 baseline), so actions are normalised per recording (``run-max``, a robust
 maximum). ``quality`` is the PnP (or two-view) inlier ratio of each frame.
 
-Modules: ``tracker`` (KLT feature tracks), ``odometry`` (the state machine), ``solvers`` (triangulation, RANSAC
-solvers), ``bundle`` (bundle adjustment), ``imu`` (rotations from the gpmd track), ``mask`` (the ``--mask``
-option), ``metrics`` (accuracy against ground truth, for benchmarks and tests).
+Modules: ``tracker`` (KLT feature tracks), ``odometry`` (the state machine),
+``solvers`` (triangulation, RANSAC solvers), ``refine`` (the offline refinement),
+``bundle`` (bundle adjustment), ``imu`` (rotations from the gpmd track), ``feeder``
+(frames from the decoder, on a thread), ``mask`` (the ``--mask`` option),
+``metrics`` (accuracy against ground truth, for benchmarks and tests).
 Accuracy and cost: ``benchmarks/vo.py``.
 """
 

@@ -16,8 +16,8 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
-from playful.ingest.vo.bundle import bundle_adjust
 from playful.ingest.vo.mask import DEFAULT_MASK
+from playful.ingest.vo.refine import refine_segments
 from playful.ingest.vo.solvers import (
     bearing,
     centre_known_rotation,
@@ -48,10 +48,6 @@ MIN_ANGLE_DEG = 1.0    # triangulation angle for a landmark
 E_MIN_POINTS = 30      # common tracks for the essential-matrix rotation (no IMU)
 E_AGREE_DEG = 3.0      # ... and its largest disagreement with PnP
 MIN_SHARED = 5         # landmarks of a lost map seen again that fix a new map's scale
-BA_MIN_VIEWS = 3       # observations of a landmark that enter the bundle adjustment
-BA_WINDOW = 60         # poses per bundle adjustment (a segment is refined in overlapping windows)
-BA_OVERLAP = 15        # ... of which the first are held from the window before
-BA_HUBER_PX = 0.5      # px where the bundle adjustment's loss turns linear: about twice the KLT noise
 RELOCALISE_FRAMES = 30  # at most this many frames before a new map's first view are placed on it
 INIT_TIMEOUT_S = 3.0   # pending frames of an initialisation that never succeeds become invalid
 
@@ -182,7 +178,7 @@ class VisualOdometry:
     def finish(self) -> VOTrack:
         self._expire_pending(force=True)
         if self.imu is None:
-            self._refine_offline()
+            refine_segments(self.frames, self.points, self.map_first, self.f, MIN_INLIERS)
         n = len(self.frames)
         T = np.tile(np.eye(4), (n, 1, 1))
         valid = np.zeros(n, bool)
@@ -639,83 +635,3 @@ class VisualOdometry:
         self._anchor_new(fr)
         self.kf = fr
         self.kf_visible = sum(1 for i in fr.ids if int(i) in self.landmarks)
-
-    # ---- offline refinement --------------------------------------------------------
-
-    def _refine_offline(self) -> None:
-        """Without IMU: bundle adjustment of every segment's poses and landmarks (the whole
-        recording is known at ``finish``), so that rotations and depths share the evidence of
-        all frames that see a point instead of one frame's PnP.
-
-        Landmarks are keyed by map: a track triangulated again by a later map of the segment is
-        another point (the maps' coordinates agree only as well as the replacement's scale
-        guess). Each frame observes its own map's landmarks, a map's first view also those of
-        the map before, which links them. Only landmarks seen ``BA_MIN_VIEWS`` times and poses
-        that see ``MIN_INLIERS`` of them take part; the others keep their poses."""
-        first = {id(k): m for m, k in self.map_first.items()}
-        current = -1
-        frame_maps: list[tuple[int, ...]] = []
-        for f in self.frames:
-            if id(f) in first:
-                new = first[id(f)]
-                frame_maps.append((current, new) if current >= 0 else (new,))
-                current = new
-            else:
-                frame_maps.append((current,))
-        for seg in sorted({f.segment for f in self.frames if f.valid}):
-            sel = [i for i, f in enumerate(self.frames) if f.valid and f.segment == seg and f.R is not None]
-            # windows of BA_WINDOW poses, each holding the last BA_OVERLAP of the one before (their
-            # pose and scale carry on): the cost stays linear in the recording's length
-            start = 0
-            while len(sel) - start >= 3:
-                win = sel[start:start + BA_WINDOW]
-                self._adjust(win, frame_maps, held=0 if start == 0 else BA_OVERLAP)
-                if start + BA_WINDOW >= len(sel):
-                    break
-                start += BA_WINDOW - BA_OVERLAP
-
-    def _adjust(self, sel: list[int], frame_maps: list[tuple[int, ...]], held: int) -> None:
-        """Bundle adjustment of the frames ``sel`` (indices), the first ``held`` of them fixed (at
-        least the first that sees enough landmarks), and the landmarks they see."""
-        cam, pt, obs, pid = [], [], [], {}
-        for c, i in enumerate(sel):
-            f = self.frames[i]
-            for m in frame_maps[i]:
-                for j, t in enumerate(f.ids):
-                    key = (m, int(t))
-                    if key in self.points:
-                        cam.append(c)
-                        pt.append(pid.setdefault(key, len(pid)))
-                        obs.append(f.xn[j])
-        if len(obs) < 3 * MIN_INLIERS:
-            return
-        cam, pt, obs = np.array(cam), np.array(pt), np.array(obs)
-        # points seen once or twice constrain little; poses seeing few points stay as they are
-        keep = np.bincount(pt, minlength=len(pid))[pt] >= BA_MIN_VIEWS
-        cam, pt, obs = cam[keep], pt[keep], obs[keep]
-        if len(obs) < 3 * MIN_INLIERS:
-            return
-        keys = list(pid)
-        used, pt = np.unique(pt, return_inverse=True)
-        X = np.array([self.points[keys[u]] for u in used])
-        sees = np.bincount(cam, minlength=len(sel)) >= MIN_INLIERS
-        free = sees.copy()
-        free[:held] = False
-        if free.sum() < 2:
-            return
-        if not sees[:held].any():
-            free[np.argmax(free)] = False  # the gauge: the first pose the points hold stays
-        frs = [self.frames[i] for i in sel]
-        R = np.array([f.R for f in frs])
-        C = np.array([f.C for f in frs])
-        try:
-            R, C, X, _ = bundle_adjust(R, C, X, cam, pt, obs, free, self.f, huber_px=BA_HUBER_PX)
-        except (ValueError, np.linalg.LinAlgError) as e:  # a degenerate problem: keep the poses
-            log.debug("VO bundle adjustment at %.2f s failed: %s", frs[0].time, e)
-            return
-        if not (np.isfinite(R).all() and np.isfinite(C).all() and np.isfinite(X).all()):
-            return
-        for i, f in enumerate(frs):
-            f.R, f.C = R[i], C[i]
-        for u, x in zip(used, X):
-            self.points[keys[u]] = x
