@@ -40,7 +40,7 @@ class IngestConfig:
     decode_threads: int = 0  # per worker; 0: cores / workers
     calib: Path | None = None  # camera calibration JSON for VO (OpenCV or gyroflow); see calibration.py
     mask: tuple[float, float, float, float] | str | None = DEFAULT_MASK  # VO grabber mask x0,y0,x1,y1; None: off
-    vo_fps: float = 15.0  # VO tracking rate (capped by the source rate); kept frames are always tracked
+    vo_fps: float = 15.0  # highest VO tracking rate (capped by the source's); see Tracker.wants
     vo_size: int = 240  # short side of the VO tracking image, pixels
     vo_imu: bool = True  # VO takes rotations from CORI/GYRO when the video has them
 
