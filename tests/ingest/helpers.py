@@ -1,4 +1,4 @@
-"""Shared builders for the telemetry tests: small MP4s with a gpmd track, made-up IMU series."""
+"""Shared builders for the ingest tests: small MP4s with a gpmd track, made-up IMU series, synthetic play videos."""
 
 from __future__ import annotations
 
@@ -40,3 +40,12 @@ def imu_series(seconds: float = 2.0) -> list[SensorSeries]:
             SensorSeries("GYRO", "Gyroscope", "rad/s", t, gyro),
             SensorSeries("CORI", "CameraOrientation", "", f, cori),
             SensorSeries("GRAV", "Gravity Vector", "", f, grav)]
+
+
+def play_video(out, *, seconds: float, seed: int, env: str, **options):
+    """One synthetic play recording (320x240 at 10 fps, exact ground truth beside it); its path."""
+    from playful.synth import SynthConfig, synth
+
+    synth(SynthConfig(out=out, kind="play", recordings=1, seconds=seconds, fps=10, size=(320, 240), workers=1,
+                      seed=seed, env=(env,), **options))
+    return out / env / "GX010001.MP4"

@@ -26,16 +26,13 @@ from playful.ingest.poses import poses_at
 from playful.ingest.trajectories import read_trajectory
 from playful.ingest.vo import VisualOdometry, VOOptions, imu_rotation_source
 from playful.ingest.vo.metrics import pose_metrics
-from playful.synth import SynthConfig, synth
+from tests.ingest.helpers import play_video
 
 
 @pytest.fixture(scope="module")
 def walk(tmp_path_factory):
     """One 6 s play recording (seed 4: walks, turns and pauses), 320x240 at 10 fps."""
-    out = tmp_path_factory.mktemp("vo_walk")
-    synth(SynthConfig(out=out, kind="play", recordings=1, seconds=6, fps=10, size=(320, 240), workers=1,
-                      seed=4, env=("office",)))
-    return out / "office" / "GX010001.MP4"
+    return play_video(tmp_path_factory.mktemp("vo_walk"), seconds=6, seed=4, env="office")
 
 
 def ingest_vo(video, out, **options):
@@ -128,9 +125,7 @@ def test_bundle_adjustment_recovers_perturbed_poses_and_points():
     assert np.median(err[~bad]) < 0.05 and np.median(err[bad]) > 3.0
 def test_vo_undistorts_a_wide_fisheye(tmp_path):
     """150-degree equidistant fisheye (cv2.fisheye model, k1..k4): points undistorted before geometry."""
-    synth(SynthConfig(out=tmp_path / "v", kind="play", recordings=1, seconds=6, fps=10, size=(320, 240),
-                      workers=1, seed=4, env=("office",), fisheye=True, hfov=150))
-    video = tmp_path / "v" / "office" / "GX010001.MP4"
+    video = play_video(tmp_path / "v", seconds=6, seed=4, env="office", fisheye=True, hfov=150)
     row, frames = ingest_vo(video, tmp_path / "cat")
     m = metrics_of(video, frames)  # measured: 0.5 / 1.3 deg, 3 % invalid, scale 0.008
     assert m["steps_moving"] >= 10 and m["dir_median"] <= 3.0 and m["dir_p90"] <= 10.0, m

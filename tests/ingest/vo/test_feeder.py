@@ -12,15 +12,12 @@ import pytest
 from playful.ingest import IngestConfig, ingest
 from playful.ingest import catalog as cat
 from playful.ingest.vo.feeder import VOFeeder
-from playful.synth import SynthConfig, synth
+from tests.ingest.helpers import play_video
 
 
 @pytest.fixture(scope="module")
 def video(tmp_path_factory):
-    out = tmp_path_factory.mktemp("feeder")
-    synth(SynthConfig(out=out, kind="play", recordings=1, seconds=4, fps=10, size=(320, 240), workers=1,
-                      seed=5, env=("garage",)))
-    return out / "garage" / "GX010001.MP4"
+    return play_video(tmp_path_factory.mktemp("feeder"), seconds=4, seed=5, env="garage")
 
 
 def vo_threads() -> list[threading.Thread]:
