@@ -16,7 +16,7 @@ frame, x right, y down, z forward):
   [time_t, time_{t+1}); the last frame's is [time_t, time_t + median spacing).
   ``std`` is the population standard deviation; ``imu_samples`` counts GYRO
   samples (ACCL where there is no GYRO). An interval without samples, or a frame
-  more than half a sample period outside the stream's span, gives NaN (0 samples).
+  more than ``IMU_EDGE_S`` (50 ms) outside the stream's span, gives NaN (0 samples).
 * CORI and GRAV are per-video-frame streams: SLERP (CORI) or normalised linear
   interpolation (GRAV) between the two samples around the frame time, if they
   are at most 2 median sample periods apart. Otherwise (beyond either end, or in
@@ -65,6 +65,11 @@ __all__ = [
 
 GRAVITY_WINDOW = 1.0  # s, the ACCL average that stands in for GRAV
 EPS = 1e-6  # s: float rounding of times; far below any IMU sample period
+# s: a frame this close outside an IMU stream's span still takes its samples. A file without STMP
+# times its IMU by a fitted line, good to a few tens of ms: karma.mp4's first sample lands 12 ms
+# after its first frame, and the video's own motion puts it 0.03-0.06 s earlier
+# (tests/ingest/vo/test_real_gopro.py)
+IMU_EDGE_S = 0.05
 RESTART_DEG = 5.0  # a jump this big across a chapter boundary, onto identity, is a restart
 IDENTITY_DEG = 3.0  # CORI starts near, not exactly at, identity (max-heromode: 1.5°)
 UDTA_GPMF_MAX = 1 << 20  # bytes: the udta GPMF box holds settings, a few hundred bytes
@@ -266,10 +271,12 @@ def frame_stats(stream: Stream | None, starts: np.ndarray, ends: np.ndarray):
 
 
 def outside_span(stream: Stream, t: np.ndarray) -> np.ndarray:
-    """(M,) bool: t more than half a sample period before the first or after the last sample."""
+    """(M,) bool: t more than ``IMU_EDGE_S`` (or half a sample period, if longer) before the first
+    or after the last sample."""
     times = stream.times
     half = float(np.median(np.diff(times))) / 2 if len(times) > 1 else 0.0
-    return (t < times[0] - half - EPS) | (t > times[-1] + half + EPS)
+    slack = max(half, IMU_EDGE_S)
+    return (t < times[0] - slack - EPS) | (t > times[-1] + slack + EPS)
 
 
 def frame_intervals(t: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

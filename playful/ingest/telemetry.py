@@ -17,6 +17,11 @@ intercept of a least-squares line through (payload end time, cumulative samples)
 Times are seconds from the start of the gpmd track and may be slightly negative
 (IMU samples taken before the first video frame).
 
+One exception to the reference: a final payload that holds far fewer samples than
+its MP4 duration implies (a recording stopped early in it, while the container
+gives it the usual 1.001 s) is given the span its samples fill at the rate of the
+earlier payloads, for its sample times and for the first-sample fit.
+
 Writing lives in ``playful.ingest.gpmd_writer``.
 """
 
@@ -42,6 +47,7 @@ __all__ = [
 ]
 
 HANDLER_NAME = "GoPro MET"
+SHORT_PAYLOAD = 0.8  # the last payload holds fewer samples than this fraction of its span at the stream's rate
 # Keys that describe the data KLV that follows rather than being samples
 # (GPMF_Reserved in GPMF_parser.c, plus TIMO/QUAN/VERS).
 METADATA_KEYS = frozenset(
@@ -345,6 +351,7 @@ def decode_payloads(payloads: Sequence[Payload], *, source: str = "<payloads>"
 
 
 def _assemble(key: str, hits: list[_Hit], spans) -> SensorSeries | None:
+    spans = _trim_short_last_span(key, hits, spans)
     chunks, times = [], []
     for h in hits:
         values = _scaled(h.entry)
@@ -366,6 +373,37 @@ def _assemble(key: str, hits: list[_Hit], spans) -> SensorSeries | None:
     e = hits[0].entry
     return SensorSeries(key, _text(e, "STNM"), _units(e), np.concatenate(times) + offset,
                         np.concatenate(chunks), e.device)
+
+
+def _trim_short_last_span(key: str, hits: list[_Hit], spans: list[tuple[float, float]]
+                          ) -> list[tuple[float, float]]:
+    """``spans`` with the final payload's end moved to where its samples end at the stream's rate,
+    when it holds far fewer than its MP4 duration implies.
+
+    A camera gives the last payload the usual duration (1.001 s on a HERO5) even when the
+    recording stopped a few frames into it. The reference spreads those samples over that
+    span (``karma.mp4``'s last 70 ms of GYRO would cover a second, past the video's end), and
+    the stretched end also tilts the fitted line the stream's first-sample time comes from:
+    on ``karma.mp4`` by 0.15 s. The video's own motion sides with the cut span
+    (``tests/ingest/vo/test_real_gopro.py``). The rate is that of the earlier payloads.
+    """
+    last = len(spans) - 1
+    counts = {}
+    for h in hits:
+        counts[h.payload] = counts.get(h.payload, 0) + h.entry.samples
+    n = counts.get(last, 0)
+    before = [p for p in counts if p != last]
+    span_before = sum(spans[p][1] - spans[p][0] for p in before)
+    n_before = sum(counts[p] for p in before)
+    if not n or not n_before or span_before <= 0:
+        return spans
+    rate = n_before / span_before
+    t_in, t_out = spans[last]
+    if n >= SHORT_PAYLOAD * rate * (t_out - t_in):
+        return spans
+    log.debug("%s: last payload holds %d samples, %.3f s at %.4g Hz of its %.3f s: its span is cut there",
+              key, n, n / rate, rate, t_out - t_in)
+    return spans[:last] + [(t_in, t_in + n / rate)]
 
 
 def _string(k: KLV | None, source: str) -> str:

@@ -101,6 +101,20 @@ def test_frames_outside_the_telemetry_are_nan(plain):
     assert f.imu_samples.tolist() == [0, 20, 380, 0]  # [1.1, 10) holds the rest of the IMU
 
 
+def test_frames_just_outside_the_imu_span_take_its_samples():
+    # a file without STMP times its IMU by a fitted line, good to tens of ms: a frame 20 ms before
+    # the first sample still gets the samples of its interval, one 70 ms before gets none
+    times = 0.012 + np.arange(200) / 200
+    s = Stream(times, np.tile([0.0, -9.8, 0.0], (200, 1)))
+    joined = JoinedTelemetry(("made up",), s, s, None, None, None)
+    near = frame_features(joined, np.array([-0.02, 0.2]))
+    assert near.imu_samples.tolist() == [38, 44]  # [-0.02, 0.2) and the last, [0.2, 0.42)
+    assert np.isfinite(near.gravity).all() and np.isfinite(near.accel_mean).all()
+    far = frame_features(joined, np.array([-0.07, 0.2]))
+    assert far.imu_samples.tolist() == [0, 54]  # the last: [0.2, 0.47)
+    assert np.isnan(far.gravity[0]).all() and np.isnan(far.accel_mean[0]).all()
+
+
 def test_chapter_without_telemetry_leaves_a_nan_gap(chaptered, tmp_path):
     paths, offsets = chapters(chaptered)
     bare = tmp_path / "GX020001.MP4"
@@ -151,7 +165,7 @@ def test_intervals_and_statistics():
 @pytest.mark.parametrize("name", ["karma.mp4", "max-heromode.mp4"])
 def test_real_files_give_finite_features(gopro_dir, name):
     joined = recording_telemetry([gopro_dir / name], [0.0])
-    t = np.arange(0.0, 10.4, 0.2)  # 5 fps, inside both files' telemetry
+    t = np.arange(0.2, 10.4, 0.2)  # 5 fps, inside both files' telemetry (karma's starts at 12 ms)
     f = frame_features(joined, t)
     for a in (f.gravity, f.gyro_mean, f.gyro_std, f.accel_mean, f.accel_std):
         assert np.isfinite(a).all()

@@ -11,7 +11,7 @@ from playful.ingest import gpmf
 from playful.ingest.gpmf import GPMFError
 from playful.ingest.gpmd_writer import encode_payloads
 from playful.ingest.telemetry import (
-    Payload, TelemetryFileError, read_gpmd_payloads, read_telemetry)
+    Payload, TelemetryFileError, decode_payloads, read_gpmd_payloads, read_telemetry)
 from tests.ingest.helpers import imu_series, write_mp4
 
 FILES = ("karma.mp4", "max-heromode.mp4")
@@ -23,6 +23,8 @@ CHECKED = ("ACCL", "GYRO", "CORI", "GRAV", "GPS5", "GPS9", "IORI", "MAGN", "SHUT
 def test_streams_match_reference_parser(gopro_dir, ref_extract, name):
     path = gopro_dir / name
     tel = read_telemetry(path)
+    last = read_gpmd_payloads(path)[-1]
+    last_counts = {k.key: k.repeat for _, k in gpmf.walk(gpmf.parse(last.data)) if not k.nested}
     for fourcc in sorted(set(CHECKED) | set(tel.series)):
         ref_values, ref_times = ref_extract(path, fourcc)
         ours = tel.series.get(fourcc)
@@ -31,10 +33,51 @@ def test_streams_match_reference_parser(gopro_dir, ref_extract, name):
             continue
         assert ref_values.shape == ours.values.shape, f"{name} {fourcc}"
         np.testing.assert_allclose(ours.values, ref_values, rtol=0, atol=1e-4)
+        if name == "karma.mp4" and not np.allclose(ours.times, ref_times, rtol=0, atol=1e-6):
+            # a short last payload (below): the same spacing before it, all moved by one shift
+            n = len(ours.times) - last_counts.get(fourcc, 0)
+            shift = ours.times[:n] - ref_times[:n]
+            np.testing.assert_allclose(shift, shift[0], rtol=0, atol=1e-6, err_msg=fourcc)
+            assert 0 < shift[0] < 0.2, fourcc
+            continue
         np.testing.assert_allclose(ours.times, ref_times, rtol=0, atol=1e-6)
     present = {f for f in ("ACCL", "GYRO", "CORI", "GRAV", "GPS5") if f in tel.series}
     assert present == ({"ACCL", "GYRO"} if name == "karma.mp4" else
                        {"ACCL", "GYRO", "CORI", "GRAV", "GPS5"})
+
+
+# karma.mp4 stops 67 ms into its last payload, which the container gives 1.001 s: samples there
+SHORT_LAST = {("karma.mp4", "ACCL"): 14, ("karma.mp4", "GYRO"): 28}
+
+
+def test_short_last_payload_against_the_reference(gopro_dir, ref_extract):
+    path = gopro_dir / "karma.mp4"
+    tel = read_telemetry(path)
+    with av.open(str(path)) as c:
+        video_end = float(c.streams.video[0].duration * c.streams.video[0].time_base)
+    for (_, fourcc), n_last in SHORT_LAST.items():
+        _, ref = ref_extract(path, fourcc)
+        ours = tel.series[fourcc].times
+        period = np.median(np.diff(ours))
+        # the reference spreads the last 70 ms over 1.001 s: gaps of 36 / 72 ms; here the rate holds
+        assert np.diff(ref[-n_last:]).min() > 10 * period
+        assert np.diff(ours).max() < 1.05 * period, fourcc
+        assert abs(ours[-1] - video_end) < 0.05, fourcc
+        # elsewhere the same spacing, all moved by the first-sample fit without the stretched end
+        shift = ours[:-n_last] - ref[:-n_last]
+        np.testing.assert_allclose(shift, shift[0], rtol=0, atol=1e-6)
+        assert 0.14 < shift[0] < 0.155, fourcc
+
+
+def test_short_last_payload_round_trips():
+    series = imu_series(seconds=2.3)
+    payloads = encode_payloads(series, duration=2.3)
+    assert [round(p.duration, 6) for p in payloads] == [1.0, 1.0, 0.3]
+    # the camera's way: the last payload gets the usual duration however early the recording stopped
+    stretched = payloads[:-1] + [Payload(payloads[-1].start, 1.0, payloads[-1].data)]
+    for got in (decode_payloads(payloads), decode_payloads(stretched)):
+        for s in series:
+            np.testing.assert_allclose(got[s.fourcc].times, s.times, rtol=0, atol=1e-9, err_msg=s.fourcc)
 
 
 def test_real_file_facts(gopro_dir):
@@ -75,10 +118,13 @@ def test_timing_rule_by_hand(gopro_dir):
     counts = [next(k.repeat for _, k in gpmf.walk(gpmf.parse(p.data)) if k.key == "ACCL")
               for p in payloads]
     x, y = np.array([p.start + p.duration for p in payloads]), np.cumsum(counts)
+    # ... the last payload (14 samples in its 1.001 s) ending where the earlier payloads' rate puts it
+    assert counts[-1] == 14
+    x[-1] = payloads[-1].start + counts[-1] * sum(p.duration for p in payloads[:-1]) / sum(counts[:-1])
     slope, intercept = np.polyfit(x, y, 1)
     accl = read_telemetry(gopro_dir / "karma.mp4").series["ACCL"]
     assert accl.times[0] == pytest.approx(-intercept / slope, abs=1e-9)
-    assert accl.times[0] == pytest.approx(-0.1352301662, abs=1e-9)
+    assert accl.times[0] == pytest.approx(0.012177125, abs=1e-9)
 
 
 # ---- files without telemetry and broken files ----------------------------------------

@@ -59,9 +59,10 @@ def imu_rotation_source(joined, image=None) -> Callable[[float], np.ndarray | No
     ``joined`` is a ``frame_telemetry.JoinedTelemetry`` (already in the OpenCV camera
     frame, CORI conjugated to camera-to-world); ``image``, from :func:`image_orientation`,
     replaces CORI for stabilised video. GYRO integration:
-    ``R(t + dt) = R(t) @ exp([w dt]x)`` with w the body rate in camera axes.
+    ``R(t + dt) = R(t) @ exp([w dt]x)`` with w the body rate in camera axes, from
+    ``frame_telemetry.IMU_EDGE_S`` before the first sample to as long after the last.
     """
-    from playful.ingest.frame_telemetry import Stream, sample, sample_period
+    from playful.ingest.frame_telemetry import IMU_EDGE_S, Stream, sample, sample_period
 
     if joined is None:
         return None
@@ -70,14 +71,20 @@ def imu_rotation_source(joined, image=None) -> Callable[[float], np.ndarray | No
         gyro = joined.gyro
         if gyro is None or len(gyro.times) < 2:
             return None
-        dt = np.diff(gyro.times)
-        w = 0.5 * (gyro.values[:-1] + gyro.values[1:])
+        # reach IMU_EDGE_S past both ends, turning at the end rates (the IMU's timing is a fit)
+        period = sample_period(gyro)
+        k = int(np.ceil(IMU_EDGE_S / period)) if period > 0 else 0
+        times = np.concatenate([gyro.times[0] - period * np.arange(k, 0, -1), gyro.times,
+                                gyro.times[-1] + period * np.arange(1, k + 1)])
+        rates = np.concatenate([np.repeat(gyro.values[:1], k, 0), gyro.values, np.repeat(gyro.values[-1:], k, 0)])
+        dt = np.diff(times)
+        w = 0.5 * (rates[:-1] + rates[1:])
         steps = rotvec_to_matrix(w * dt[:, None])
-        R = np.empty((len(gyro.times), 3, 3))
+        R = np.empty((len(times), 3, 3))
         R[0] = np.eye(3)
         for i in range(len(dt)):
             R[i + 1] = R[i] @ steps[i]
-        stream = Stream(gyro.times, matrix_to_quat(R))
+        stream = Stream(times, matrix_to_quat(R))
 
     period = sample_period(stream)
 
