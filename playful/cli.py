@@ -136,8 +136,34 @@ def _ingest_summary(summary) -> None:
     table.add_row(str(summary.ok), str(len(summary.failed)), str(summary.skipped), str(summary.frames),
                   f"{summary.seconds:.1f}", f"{rate:.1f}")
     console.print(table)
+    for line in _pose_lines(summary.rows):
+        console.print(line, soft_wrap=True)
     for row in summary.failed:
         console.print(f"[red]failed[/] {escape(row['name'])}: {escape(str(row['error']))}", soft_wrap=True)
+
+
+FEW_POSES = 0.8  # a recording with fewer of its frames posed than this is named in the summary
+
+
+def _pose_lines(rows) -> list[str]:
+    """Pose coverage per source ('vo+imu: 3 recordings, 610 of 612 frames posed (99.7 %)'), then
+    each recording with few posed frames: its actions have gaps that pairs cannot span."""
+    ok = [r for r in rows if r["status"] == "ok"]
+    lines = []
+    for source in sorted({r["pose_source"] for r in ok}):
+        group = [r for r in ok if r["pose_source"] == source]
+        kept, posed = sum(r["frames_kept"] for r in group), sum(r["poses_valid"] for r in group)
+        n = f"{len(group)} recording{'s' if len(group) != 1 else ''}"
+        if source == "none":
+            lines.append(f"poses none: {n}, {kept} frames without poses")
+            continue
+        lines.append(f"poses {source}: {n}, {posed} of {kept} frames posed"
+                     f" ({100 * posed / max(kept, 1):.1f} %)")
+    for r in ok:
+        if r["pose_source"] != "none" and r["poses_valid"] < FEW_POSES * r["frames_kept"]:
+            lines.append(f"[yellow]few poses[/] {escape(r['name'])}: {r['poses_valid']} of {r['frames_kept']} frames"
+                         f" posed ({r['pose_source']})")
+    return lines
 
 
 @app.command()

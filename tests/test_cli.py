@@ -71,11 +71,26 @@ def test_ingest_runs_reports_and_fails_on_bad_files(tmp_path):
                            env={"COLUMNS": "200"})
     assert result.exit_code == 0, result.output
     assert "frames/s" in result.output and (tmp_path / "cat" / "recordings.parquet").exists()
+    assert "poses sidecar:tum: 1 recording, 5 of 5 frames posed (100.0 %)" in result.output
     (videos / "lab" / "broken.mp4").write_bytes(b"not a video at all")
     result = runner.invoke(app, ["ingest", str(videos), "--out", str(tmp_path / "cat"), "--fps", "5"],
                            env={"COLUMNS": "200"})
     assert result.exit_code == 1
     assert "broken.mp4" in result.output and "skipped" in result.output
+
+
+def test_ingest_summary_counts_posed_frames_and_names_recordings_with_few():
+    from playful.cli import _pose_lines
+
+    rows = [{"status": "ok", "name": "a", "pose_source": "vo+imu", "frames_kept": 100, "poses_valid": 99},
+            {"status": "ok", "name": "b", "pose_source": "vo+imu", "frames_kept": 50, "poses_valid": 50},
+            {"status": "ok", "name": "c", "pose_source": "vo", "frames_kept": 61, "poses_valid": 44},
+            {"status": "ok", "name": "d", "pose_source": "none", "frames_kept": 10, "poses_valid": 0},
+            {"status": "failed", "name": "e", "error": "truncated"}]
+    assert _pose_lines(rows) == ["poses none: 1 recording, 10 frames without poses",
+                                 "poses vo: 1 recording, 44 of 61 frames posed (72.1 %)",
+                                 "poses vo+imu: 2 recordings, 149 of 150 frames posed (99.3 %)",
+                                 "[yellow]few poses[/] c: 44 of 61 frames posed (vo)"]
 
 
 def test_ingest_bad_options_name_the_flag(tmp_path):
