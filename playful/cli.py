@@ -120,7 +120,8 @@ def ingest(
     except ValueError as err:
         fail(str(err))
     with _progress(quiet, frames=True) as progress:
-        bar = progress.add_task(f"ingest {len(plan.todo)} recordings", total=max(1, plan.estimated_frames))
+        n = len(plan.todo)
+        bar = progress.add_task(f"ingest {n} recording{'s' if n != 1 else ''}", total=max(1, plan.estimated_frames))
         summary = run_plan(plan, on_frames=lambda n: progress.advance(bar, n))
     if not quiet:
         _ingest_summary(summary)
