@@ -78,11 +78,16 @@ def frame_poses(frames: dict) -> tuple[np.ndarray, np.ndarray]:
     return T, np.array(frames["pose_valid"], bool)
 
 
+def segment_of(frames: dict) -> np.ndarray:
+    """Each kept frame's VO segment (-1 where invalid): steps between two are not actions."""
+    return np.array([-1 if s is None else s for s in frames["pose_segment"]])
+
+
 def evaluate(video: Path, frames: dict) -> dict:
     T, valid = frame_poses(frames)
     truth = poses_at(read_trajectory(video.with_suffix(".tum"), "tum"), times=np.array(frames["time"]),
                      source_indices=np.array(frames["source_index"]))
-    return pose_metrics(T, valid, truth.T_wc, truth.valid, moving=0.01)
+    return pose_metrics(T, valid, truth.T_wc, truth.valid, moving=0.01, segment=segment_of(frames))
 
 
 def fmt(m: dict) -> str:

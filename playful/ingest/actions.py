@@ -2,8 +2,9 @@
 
 The action of frame t is the translation of ``inv(T_wc[t]) @ T_wc[t+1]`` (camera
 t+1's centre in camera t's frame; ``geometry.relative_actions``) plus the rotation
-delta as a rotation vector. It is valid only when both poses are valid, so the last
-frame never has one; every field is NaN where not valid, so an invalid action can
+delta as a rotation vector. It is valid only when both poses are valid (and, for VO,
+in the same segment: poses after a re-initialisation are not comparable with those
+before), so the last frame never has one; every field is NaN where not valid, so an invalid action can
 never pass for a zero motion.
 
 Normalisations (``ACTION_NORMS``, the ``--action-norm`` strings):
@@ -75,8 +76,13 @@ ACTION_NORMS: dict[str, Callable[[np.ndarray, np.ndarray], tuple[np.ndarray, flo
 }
 
 
-def compute_actions(T_wc: np.ndarray, valid: np.ndarray, *, norm: str = "run-max") -> Actions:
-    """Actions of M kept frames from their (M, 4, 4) camera-to-world poses and (M,) validity."""
+def compute_actions(T_wc: np.ndarray, valid: np.ndarray, *, norm: str = "run-max",
+                    segment: np.ndarray | None = None) -> Actions:
+    """Actions of M kept frames from their (M, 4, 4) camera-to-world poses and (M,) validity.
+
+    ``segment`` (M,): where poses come in segments that are not comparable (VO
+    re-initialisations), a step between two segments is not valid.
+    """
     normalise = ACTION_NORMS.get(norm)
     if normalise is None:
         raise ValueError(f"unknown action normalisation {norm!r}; valid: {', '.join(ACTION_NORMS)}")
@@ -90,6 +96,11 @@ def compute_actions(T_wc: np.ndarray, valid: np.ndarray, *, norm: str = "run-max
     rot = np.full((M, 3), np.nan)
     if M >= 2:
         step_valid[:-1] = valid[:-1] & valid[1:]
+        if segment is not None:
+            segment = np.asarray(segment)
+            if segment.shape != (M,):
+                raise ValueError(f"segment has shape {segment.shape}, expected ({M},) to match valid")
+            step_valid[:-1] &= segment[:-1] == segment[1:]
         translation, rotvec = relative_actions(T_wc)  # (M-1, 3) each
         raw[:-1] = np.where(step_valid[:-1, None], translation, np.nan)
         rot[:-1] = np.where(step_valid[:-1, None], rotvec, np.nan)

@@ -60,6 +60,7 @@ FRAME_SCHEMA = pa.schema([
     pa.field("accel_std", _vec(3)),
     pa.field("imu_samples", pa.int32()),
     pa.field("pose_quality", pa.float32()),   # VO inlier ratio 0..1 of the frame's pose; null otherwise
+    pa.field("pose_segment", pa.int32()),     # VO map segment of the pose; poses of two are not comparable
 ], metadata={b"format": FORMAT.encode(), b"format_version": str(FORMAT_VERSION).encode()})
 
 RECORDING_SCHEMA = pa.schema([

@@ -101,7 +101,7 @@ def ingest_recording(rec: Recording, config: IngestConfig, progress: Progress | 
         if isinstance(poses_source, SidecarPoses) and not poses.valid.any():
             raise ValueError(f"{poses_source.source.path}: the pose file matches none of the {len(times)} kept "
                              f"frames (video {times[0]:.2f}-{times[-1]:.2f} s); is it for another video?")
-        actions = compute_actions(poses.T_wc, poses.valid, norm=config.action_norm)
+        actions = compute_actions(poses.T_wc, poses.valid, norm=config.action_norm, segment=poses.segment)
         tele = frame_features(joined, times) if joined is not None else None
         gripper = gripper_at(rec.paths, times)
         write_table(config.out, rec.id, spool, poses, actions, tele, gripper)
@@ -170,6 +170,8 @@ def per_frame_columns(spool: Spool, poses: FramePoses, actions: Actions, tele: F
         "gripper": None if gripper is None else [None if np.isnan(g) else float(g) for g in gripper],
         "pose_quality": None if poses.quality is None
         else [None if not np.isfinite(v) else float(v) for v in poses.quality],
+        "pose_segment": None if poses.segment is None
+        else [int(s) if ok else None for s, ok in zip(poses.segment, poses.valid)],
     }
     for name in ("imu_orientation", "gravity", "gyro_mean", "gyro_std", "accel_mean", "accel_std"):
         values = None if tele is None else getattr(tele, name)

@@ -69,6 +69,7 @@ class FramePoses:
     valid: np.ndarray    # (M,) bool
     source: str          # "sidecar:tum" etc., "vo", "vo+imu", or "none"
     quality: np.ndarray | None = None  # (M,) VO inlier ratio, NaN where invalid; None for other sources
+    segment: np.ndarray | None = None  # (M,) VO map segment, -1 where invalid: poses of two are not comparable
 
 
 def _child(folder: Path, name: str, listings: dict[Path, dict[str, list[str]]]) -> Path | None:

@@ -100,3 +100,15 @@ def test_unknown_norm_lists_valid_ones(poses):
         compute_actions(*poses, norm="max")
     with pytest.raises(ValueError, match="expected \\(3, 4, 4\\)"):
         compute_actions(np.zeros((2, 4, 4)), np.ones(3, dtype=bool))
+
+
+def test_no_action_spans_two_pose_segments():
+    # VO re-initialised between frames 2 and 3: both keep their poses, the step between them is no action
+    T = np.tile(np.eye(4), (5, 1, 1))
+    T[:, 0, 3] = [0.0, 1.0, 2.0, 3.0, 4.0]
+    actions = compute_actions(T, np.ones(5, dtype=bool), norm="none", segment=np.array([0, 0, 0, 1, 1]))
+    assert actions.valid.tolist() == [True, True, False, True, False]
+    np.testing.assert_allclose(actions.raw_action[[0, 1, 3]], [[1.0, 0, 0]] * 3)
+    assert np.isnan(actions.raw_action[2]).all()
+    with pytest.raises(ValueError, match="segment"):
+        compute_actions(T, np.ones(5, dtype=bool), segment=np.zeros(4))

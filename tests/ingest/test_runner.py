@@ -69,6 +69,7 @@ def test_actions_equal_the_ground_truth(catalog_full_rate, videos):
         frames = frames_of(out, row)
         t, T = read_tum(videos / folder / f"{name}.tum")
         assert np.allclose(frames["time"], t, atol=1e-9)
+        assert set(frames["pose_segment"]) == {None} and set(frames["pose_quality"]) == {None}  # VO only
         assert np.allclose(np.array(frames["pose"])[:, :3], T[:, :3, 3], atol=1e-9)
         trans, rot = relative_actions(T)
         raw = np.array(frames["raw_action"][:-1], dtype=float)
@@ -123,6 +124,9 @@ def test_real_gopro_files_ingest_with_telemetry(gopro_dir, tmp_path):
     assert all(v is not None for v in frames["imu_orientation"]) and all(v is not None for v in frames["gyro_mean"])
     assert sum(frames["pose_valid"]) >= 0.9 * heromode["frames_kept"]
     assert all((q is None) == (not v) for q, v in zip(frames["pose_quality"], frames["pose_valid"]))
+    assert all((s is None) == (not v) for s, v in zip(frames["pose_segment"], frames["pose_valid"]))
+    seg = frames["pose_segment"]
+    assert all(seg[i] == seg[i + 1] for i, a in enumerate(frames["action_valid"]) if a)
     assert all((a is None) == (not v) for a, v in zip(frames["action"], frames["action_valid"]))
     karma = frames_of(tmp_path / "cat", rows["karma"])
     assert all(v is not None for v in karma["accel_mean"])

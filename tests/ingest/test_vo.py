@@ -20,6 +20,7 @@ import pytest
 from playful.geometry import matrix_to_rotvec
 from playful.ingest import IngestConfig, ingest
 from playful.ingest import catalog as cat
+from playful.ingest.actions import compute_actions
 from playful.ingest.calibration import approximate_camera, load_calibration
 from playful.ingest.frame_telemetry import recording_telemetry
 from playful.ingest.poses import poses_at
@@ -52,7 +53,8 @@ def metrics_of(video, frames):
             T[i] = pose_from_tq(np.array(p[:3]), np.array(p[3:]))
     truth = poses_at(read_trajectory(video.with_suffix(".tum"), "tum"), times=np.array(frames["time"]),
                      source_indices=np.array(frames["source_index"]))
-    return pose_metrics(T, valid, truth.T_wc, truth.valid)
+    segment = np.array([-1 if s is None else s for s in frames["pose_segment"]])
+    return pose_metrics(T, valid, truth.T_wc, truth.valid, segment=segment)
 
 
 def angle_deg(R):
@@ -167,9 +169,12 @@ def test_blank_frames_are_invalid_and_vo_recovers(walk):
     assert not track.valid[15:25].any()
     assert track.valid[:15].mean() > 0.8 and track.valid[26:].mean() > 0.8
     assert track.segment[30] != track.segment[5]  # after the failure, a new segment
-    T, valid, quality = track.at(track.times)
-    steps = valid[:-1] & valid[1:]
-    assert not np.any(steps & (track.segment[:-1] != track.segment[1:]))  # no action spans a failure
+    T, valid, quality, segment = track.at(track.times)
+    np.testing.assert_array_equal(segment, np.where(valid, track.segment, -1))
+    actions = compute_actions(T, valid, segment=segment)
+    assert not np.any(actions.valid[:-1] & (segment[:-1] != segment[1:]))  # no action spans a failure
+    first = np.flatnonzero(valid[1:] & valid[:-1] & (segment[1:] != segment[:-1])) + 1
+    assert all(not actions.valid[j - 1] for j in first)  # a new segment's first frame keeps its pose
     assert np.all(np.isnan(quality[~valid])) and np.all(quality[valid] >= 0)
 
 

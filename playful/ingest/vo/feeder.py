@@ -127,8 +127,8 @@ class VOFeeder:
         self.close()
         if self._error is not None:
             raise self._error
-        T, valid, quality = self.vo.finish().at(times)
-        return FramePoses(T, valid, self.label, quality)
+        T, valid, quality, segment = self.vo.finish().at(times)
+        return FramePoses(T, valid, self.label, quality, segment)
 
 
 _LUMA_8BIT = {"yuv420p", "yuvj420p", "yuv422p", "yuvj422p", "yuv444p", "yuvj444p", "nv12", "nv21", "gray"}

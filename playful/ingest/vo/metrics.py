@@ -1,7 +1,8 @@
 """Accuracy of estimated poses against ground truth (benchmarks/vo.py and the VO tests).
 
 All metrics count only kept-frame steps whose true camera moves more than
-``moving`` (pose units per step) and whose action is valid in both.
+``moving`` (pose units per step) and whose action is valid in both (for the
+estimate: both poses valid, in the same segment).
 
 * ``direction``: angle (degrees) between the estimated and true action (the
   translation of ``inv(T_t) @ T_t+1`` in camera t), median and 90th percentile.
@@ -47,12 +48,16 @@ def _angle_deg(a: np.ndarray, b: np.ndarray) -> np.ndarray:
 
 
 def pose_metrics(T_est: np.ndarray, valid_est: np.ndarray, T_true: np.ndarray, valid_true: np.ndarray,
-                 moving: float = 0.01) -> dict:
-    """Metrics (see the module docstring) of (M, 4, 4) estimated vs true camera-to-world poses."""
+                 moving: float = 0.01, segment: np.ndarray | None = None) -> dict:
+    """Metrics (see the module docstring) of (M, 4, 4) estimated vs true camera-to-world poses;
+    ``segment`` (M,): the estimate's segments, whose steps between two are not counted."""
     ve, vt = np.asarray(valid_est, bool), np.asarray(valid_true, bool)
     a_est, r_est = relative_actions(T_est)
     a_true, r_true = relative_actions(T_true)
     step = ve[:-1] & ve[1:] & vt[:-1] & vt[1:]
+    if segment is not None:
+        segment = np.asarray(segment)
+        step &= segment[:-1] == segment[1:]
     moves = step & (np.linalg.norm(a_true, axis=1) > moving)
     out: dict = {"frames": int(len(ve)), "invalid": float(1 - ve.mean()) if len(ve) else 1.0,
                  "steps_moving": int(moves.sum())}

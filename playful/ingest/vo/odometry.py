@@ -71,31 +71,27 @@ class VOTrack:
     segment: np.ndarray   # (N,) int: map id; poses of different segments are not comparable
     imu: bool = False
 
-    def at(self, times: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """(T_wc, valid, quality) at kept-frame ``times`` (each a tracked frame's time).
+    def at(self, times: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """(T_wc, valid, quality, segment) at kept-frame ``times`` (each a tracked frame's time).
 
-        A frame whose segment differs from the previous kept frame's is invalid, so
-        no action spans a re-initialisation.
+        Poses of different segments are not comparable: an action must not span two
+        (``actions.compute_actions`` takes the segments). ``segment`` is -1 where invalid.
         """
         times = np.asarray(times, dtype=np.float64)
         M = len(times)
         T = np.tile(np.eye(4), (M, 1, 1))
         valid = np.zeros(M, dtype=bool)
         quality = np.full(M, np.nan)
+        segment = np.full(M, -1, dtype=np.int64)
         if not len(self.times):
-            return T, valid, quality
+            return T, valid, quality, segment
         k = np.clip(np.searchsorted(self.times, times - 1e-6), 0, len(self.times) - 1)
         hit = np.abs(self.times[k] - times) <= 1e-6
         valid = hit & self.valid[k]
         T[valid] = self.T_wc[k[valid]]
         quality[valid] = self.quality[k[valid]]
-        seg = self.segment[k]
-        for j in range(1, M):
-            if valid[j] and valid[j - 1] and seg[j] != seg[j - 1]:
-                valid[j] = False
-                T[j] = np.eye(4)
-                quality[j] = np.nan
-        return T, valid, quality
+        segment[valid] = self.segment[k[valid]]
+        return T, valid, quality, segment
 
 
 @dataclass
