@@ -48,6 +48,7 @@ log = logging.getLogger(__name__)
 
 FRAME_COLUMNS = ["recording_id", "frame_index", "time", "jpeg", "pose", "pose_valid", "action", "raw_action",
                  "rot_delta", "action_valid", "gripper"]
+OPTIONAL_COLUMNS = ["pose_segment"]  # added to catalog version 1 later: null where a catalog lacks it
 PARTIAL = ".partial-"  # <out>.partial-<pid>: a set being built
 OLD = ".old-"          # <out>.old-<pid>: the previous set, for the moment of the swap
 
@@ -122,7 +123,8 @@ def _row_groups(pf: pq.ParquetFile, segments: list[fmt.Segment]) -> Iterator[tup
 
 def _read_group(pf: pq.ParquetFile, path: Path, group: int, first: int, rec_id: str) -> list[dict]:
     try:
-        table = pf.read_row_group(group, columns=FRAME_COLUMNS)
+        have = set(pf.schema_arrow.names)
+        table = pf.read_row_group(group, columns=FRAME_COLUMNS + [c for c in OPTIONAL_COLUMNS if c in have])
     except (OSError, pa.ArrowException) as err:
         raise ValueError(f"{path}: row group {group} is unreadable: {err}") from err
     index = table.column("frame_index").to_numpy()
@@ -144,7 +146,8 @@ def _meta(rec: dict, seg: fmt.Segment, row: dict, offset: int) -> dict:
     partner = fmt.sample_key(rec["id"], t + offset) if t + offset < seg.stop else None
     return {"key": fmt.sample_key(rec["id"], t), "recording": rec["id"], "recording_name": rec["name"],
             "env": rec["env"], "task": rec["task"], "split": seg.split, "frame_index": t, "time": row["time"],
-            "pose": row["pose"], "pose_valid": row["pose_valid"], "action": row["action"],
+            "pose": row["pose"], "pose_valid": row["pose_valid"], "pose_segment": row.get("pose_segment"),
+            "action": row["action"],
             "raw_action": row["raw_action"], "rot_delta": row["rot_delta"], "action_valid": row["action_valid"],
             "gripper": _gripper(row["gripper"]), "partner": partner, "offset": offset, "is_context": False}
 

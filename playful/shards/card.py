@@ -23,12 +23,14 @@ FIELD_DOCS = {
     "time": "seconds from the recording start, from presentation timestamps",
     "pose": "`[tx, ty, tz, qx, qy, qz, qw]` camera-to-world `T_wc`, pose-file units; null when not valid",
     "pose_valid": "the pose is known",
+    "pose_segment": "visual odometry only: the stretch between re-initialisations the pose belongs to; poses of "
+                    "two segments are not comparable (origin, rotation and scale differ); null otherwise",
     "action": "translation of `inv(T_wc[t]) @ T_wc[t+1]` (next kept frame) in camera t, normalised per "
               "recording (run-max: divided by a robust largest step, the 98th percentile of moving steps); "
               "null when not valid",
     "raw_action": "the same translation, unnormalised, in pose-file units",
     "rot_delta": "rotation vector (radians) of the same relative pose",
-    "action_valid": "this frame and the next kept frame both have valid poses",
+    "action_valid": "this frame and the next kept frame both have valid poses, in the same pose segment",
     "gripper": "finger opening, 0 closed ... 1 open; null when unknown",
     "partner": "key of frame `t + offset` of the same selected segment when this sample is an anchor, else null",
     "offset": "the pair offset in kept frames",

@@ -21,6 +21,10 @@ shard, repeated so that every (t, t + offset) pair whose anchor is in a shard
 can be formed inside it. Context samples are never anchors nor BC samples.
 They are written at the end of their shard and keep their home sample's key.
 
+Version 2 added ``pose_segment`` to the sample JSON. ``play verify`` checks this
+version only (rebuild an older set with ``play shard --overwrite``); the readers
+also read version 1 sets, whose samples lack it.
+
 Key rule (what ``play verify`` checks): keys are unique within a shard; across
 the set, each key occurs exactly once with ``is_context = false`` (its home) and
 may recur only as context copies in other shards. ``(shard, key)`` identifies a
@@ -35,7 +39,7 @@ from dataclasses import dataclass
 import pyarrow as pa
 
 FORMAT = "playful-shards"
-FORMAT_VERSION = 1
+FORMAT_VERSION = 2  # 2: pose_segment
 SPLITS = ("train", "val", "test")
 SHARD_PATTERN = "{split}-{index:06d}.tar"
 INDEX_FILE = "index.parquet"
@@ -57,6 +61,7 @@ SAMPLE_FIELDS: dict[str, tuple[str, ...]] = {
     "time": ("number",),           # s from the recording start
     "pose": ("array", "null"),     # [tx, ty, tz, qx, qy, qz, qw] camera-to-world, OpenCV camera
     "pose_valid": ("boolean",),
+    "pose_segment": ("integer", "null"),  # VO: poses of two segments are not comparable; null otherwise
     "action": ("array", "null"),   # normalised translation to the next kept frame, camera t frame
     "raw_action": ("array", "null"),
     "rot_delta": ("array", "null"),  # rotation vector, radians

@@ -9,6 +9,7 @@ import shutil
 from pathlib import Path
 
 import numpy as np
+import pyarrow as pa
 import pyarrow.parquet as pq
 import pytest
 
@@ -180,3 +181,36 @@ def test_a_manifest_of_the_wrong_shape_is_named(catalog, tmp_path):
     with pytest.raises(ValueError, match="no readable manifest.json"):
         shard(ShardConfig(catalog=catalog, out=out))
     assert shard(ShardConfig(catalog=catalog, out=out, overwrite=True)).shards
+
+
+def _sample_metas(out: Path) -> dict[str, dict]:
+    import tarfile
+
+    metas = {}
+    for tar in sorted(out.glob("*.tar")):
+        with tarfile.open(tar) as tf:
+            for m in tf.getmembers():
+                if m.name.endswith(".json"):
+                    meta = json.loads(tf.extractfile(m).read())
+                    if not meta["is_context"]:
+                        metas[meta["key"]] = meta
+    return metas
+
+
+def test_samples_carry_the_pose_segment_and_older_catalogs_give_null(catalog, tmp_path):
+    # a VO catalog re-initialised at frame 20 of one recording (written into a copy of the sidecar one)
+    copy, rec_id = broken_copy(catalog, tmp_path)
+    path = cat.frames_path(copy, rec_id)
+    table = pq.read_table(path)
+    segment = [0 if i < 20 else 1 for i in range(table.num_rows)]
+    i = table.schema.get_field_index("pose_segment")
+    pq.write_table(table.set_column(i, table.schema.field(i), pa.array(segment, pa.int32())), path)
+    shard(ShardConfig(catalog=copy, out=tmp_path / "vo"))
+    metas = _sample_metas(tmp_path / "vo")
+    ours = sorted((m["frame_index"], m["pose_segment"]) for m in metas.values() if m["recording"] == rec_id)
+    assert ours == [(t, 0 if t < 20 else 1) for t, _ in ours] and len(ours) == table.num_rows
+    assert {m["pose_segment"] for m in metas.values() if m["recording"] != rec_id} == {None}  # sidecar poses
+    # a catalog written before pose_segment existed: the samples say null
+    pq.write_table(table.drop_columns(["pose_segment"]), path)
+    shard(ShardConfig(catalog=copy, out=tmp_path / "old"))
+    assert {m["pose_segment"] for m in _sample_metas(tmp_path / "old").values()} == {None}

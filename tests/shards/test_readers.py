@@ -53,7 +53,7 @@ def sample_json(recording: str, t: int, n: int, *, context: bool, offset: int = 
     meta = {
         "key": sample_key(recording, t), "recording": recording, "recording_name": "GX010001",
         "env": "kitchen", "task": "play", "split": "train", "frame_index": t, "time": t / 10,
-        "pose": [0, 0, 0, 0, 0, 0, 1], "pose_valid": True,
+        "pose": [0, 0, 0, 0, 0, 0, 1], "pose_valid": True, "pose_segment": None,
         "action": action_of(t) if valid else None, "raw_action": action_of(t) if valid else None,
         "rot_delta": [0, 0, 0], "action_valid": valid, "gripper": 0.5,
         "partner": sample_key(recording, t + offset) if t + offset < n and not context else None,
