@@ -63,7 +63,8 @@ def verify(folder: Path) -> VerifyReport:
         return report
     if manifest.get("format") != fmt.FORMAT or manifest.get("format_version") != fmt.FORMAT_VERSION:
         report.problems.append(Problem(fmt.MANIFEST_FILE, None, f"format {manifest.get('format')!r} version "
-                                       f"{manifest.get('format_version')!r}; this playful reads {fmt.FORMAT} {fmt.FORMAT_VERSION}"))
+                                       f"{manifest.get('format_version')!r}; this playful reads {fmt.FORMAT} {fmt.FORMAT_VERSION}"
+                                       " (rebuild it: play shard CATALOG --out FOLDER --overwrite)"))
         return report
     expected: dict[str, list[int]] = {}
     for i, shard in enumerate(index["shard"]):
