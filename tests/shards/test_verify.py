@@ -111,3 +111,12 @@ def test_a_missing_shard_is_reported(copy):
     path = first_train_shard(copy)
     path.unlink()
     assert any(p.shard == path.name and p.message == "missing" for p in verify(copy).problems)
+
+
+def test_a_set_of_an_older_version_is_named_with_the_way_to_rebuild_it(copy):
+    manifest = json.loads((copy / fmt.MANIFEST_FILE).read_text())
+    (copy / fmt.MANIFEST_FILE).write_text(json.dumps(manifest | {"format_version": 1}))
+    report = verify(copy)
+    assert not report.ok
+    (problem,) = report.problems
+    assert problem.shard == fmt.MANIFEST_FILE and "version 1" in problem.message and "--overwrite" in problem.message
