@@ -94,7 +94,7 @@ def ingest(
     fps: float = typer.Option(5.0, help="Kept frames per second of video: the first frame at or after each 1/fps step."),
     size: int = typer.Option(256, help="Short side of the stored JPEGs in pixels; aspect kept, never upscaled."),
     poses: str = typer.Option("auto", help="Pose source: auto (sidecar if present, else vo), sidecar, vo (visual odometry from the video, IMU-aided when the gpmd track has CORI/GYRO), none."),
-    calib: Path = typer.Option(None, help="Camera calibration JSON for vo: OpenCV pinhole/fisheye or a gyroflow lens profile. Default: <stem>.intrinsics.json next to the video, else an approximate GoPro Wide lens (with a warning)."),
+    calib: Path = typer.Option(None, help="Camera calibration JSON for vo: OpenCV pinhole/fisheye or a gyroflow lens profile. Default: <stem>.intrinsics.json next to the video, else an approximate GoPro Wide lens for a GoPro video (one with a gpmd track) or a 26 mm-equivalent pinhole for any other (with a warning)."),
     mask: str = typer.Option("0.25,0.6,0.75,1", help="Region vo ignores (the reacher-grabber), as fractions x0,y0,x1,y1 of the frame; 'none' to track everywhere."),
     vo_fps: float = typer.Option(15.0, help="Highest rate vo tracks at (capped by the video's rate). Kept frames are always tracked; frames in between only where following points from one kept frame to the next is hard (always without IMU)."),
     vo_size: int = typer.Option(240, help="Short side of vo's grayscale tracking image, pixels."),

@@ -22,12 +22,16 @@ Sources, in order (:func:`camera_for`):
      ``use_opencv_fisheye`` means) or ``opencv_standard``; other gyroflow models are refused.
 
 2. ``<stem>.intrinsics.json`` next to the first chapter (the synthetic world's file).
-3. Otherwise :func:`approximate_camera`: a GoPro *Wide* lens as an equidistant
-   fisheye (``r = f * theta``, no further distortion) whose horizontal field of
-   view is ``GOPRO_WIDE_HFOV`` degrees (122 for 4:3 and taller frames, 118 for
-   wider ones such as 16:9), principal point at the image centre. That is within
-   a few degrees of gyroflow's HERO5-11 Wide profiles but not a calibration; a
-   warning says so.
+3. Otherwise :func:`approximate_camera`, with a warning. For a GoPro video (one
+   with a gpmd telemetry track): a GoPro *Wide* lens as an equidistant fisheye
+   (``r = f * theta``, no further distortion) whose horizontal field of view is
+   ``GOPRO_WIDE_HFOV`` degrees (122 for 4:3 and taller frames, 118 for wider ones
+   such as 16:9), principal point at the image centre: within a few degrees of
+   gyroflow's HERO5-11 Wide profiles, but not a calibration. For any other video
+   (a phone, most action cameras' "linear" modes): a distortion-free pinhole whose
+   focal length is ``OTHER_FOCAL_PER_DIAGONAL`` of the image diagonal, a
+   26 mm-equivalent lens like a phone's main camera (72 degrees across a 16:9
+   frame). A fisheye model on such a video would bend every ray.
 
 A calibration made at another resolution of the same aspect ratio is scaled to
 the video (focal lengths and principal point scale with the size; distortion
@@ -52,6 +56,7 @@ __all__ = ["Camera", "CalibrationError", "GOPRO_WIDE_HFOV", "load_calibration", 
            "camera_for", "find_intrinsics_sidecar"]
 
 GOPRO_WIDE_HFOV = {"4:3": 122.0, "wide": 118.0}  # degrees, equidistant fisheye
+OTHER_FOCAL_PER_DIAGONAL = 26.0 / 43.27  # a 26 mm-equivalent lens: focal / diagonal (43.27 mm on full frame)
 ASPECT_TOLERANCE = 0.01  # relative difference of w/h that still counts as the same crop
 GYROFLOW_MODELS = {"opencv_fisheye": "fisheye", "opencv_standard": "pinhole"}
 
@@ -222,8 +227,13 @@ def _gyroflow(data: dict, path: Path) -> Camera:
                   K, dist, model, str(path))
 
 
-def approximate_camera(width: int, height: int) -> Camera:
-    """GoPro Wide as an equidistant fisheye (see the module docstring); logs nothing."""
+def approximate_camera(width: int, height: int, gopro: bool = True) -> Camera:
+    """GoPro Wide as an equidistant fisheye, or (``gopro`` false) a 26 mm-equivalent pinhole
+    (see the module docstring); logs nothing."""
+    if not gopro:
+        f = OTHER_FOCAL_PER_DIAGONAL * float(np.hypot(width, height))
+        K = np.array([[f, 0, (width - 1) / 2], [0, f, (height - 1) / 2], [0, 0, 1.0]])
+        return Camera(width, height, K, np.zeros(0), "pinhole", "approximation")
     hfov = GOPRO_WIDE_HFOV["4:3"] if width / height <= 4 / 3 + 0.01 else GOPRO_WIDE_HFOV["wide"]
     f = (width / 2) / np.radians(hfov / 2)
     K = np.array([[f, 0, (width - 1) / 2], [0, f, (height - 1) / 2], [0, 0, 1.0]])
@@ -237,15 +247,18 @@ def find_intrinsics_sidecar(video_paths: Sequence[Path]) -> Path | None:
     return p if p.is_file() else None
 
 
-def camera_for(video_paths: Sequence[Path], width: int, height: int, calib: Path | None = None) -> Camera:
-    """The camera of a recording whose frames are ``width`` x ``height`` (as displayed)."""
+def camera_for(video_paths: Sequence[Path], width: int, height: int, calib: Path | None = None,
+               gopro: bool = True) -> Camera:
+    """The camera of a recording whose frames are ``width`` x ``height`` (as displayed); ``gopro``:
+    whether the video is a GoPro's (it has a gpmd track), for the approximation."""
     if calib is not None:
         return load_calibration(calib, width, height)
     found = find_intrinsics_sidecar(video_paths)
     if found is not None:
         return load_calibration(found, width, height)
-    cam = approximate_camera(width, height)
-    log.warning("%s: no --calib and no intrinsics file; assuming a GoPro Wide lens (equidistant fisheye, "
-                "%.0f px focal length at %dx%d). Pass --calib for accurate poses.", video_paths[0],
-                cam.focal, width, height)
+    cam = approximate_camera(width, height, gopro)
+    lens = ("a GoPro Wide lens (equidistant fisheye" if gopro else
+            "no GoPro telemetry, so a 26 mm-equivalent phone-like lens (pinhole")
+    log.warning("%s: no --calib and no intrinsics file; assuming %s, %.0f px focal length at %dx%d). "
+                "Pass --calib for accurate poses.", video_paths[0], lens, cam.focal, width, height)
     return cam

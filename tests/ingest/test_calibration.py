@@ -113,6 +113,13 @@ def test_fallback_is_a_documented_gopro_approximation_with_a_warning(tmp_path, c
     with caplog.at_level(logging.WARNING):
         assert camera_for([video], 640, 480).source == "approximation"
     assert "no --calib" in caplog.text and "GX010001.MP4" in caplog.text
+    # a video without GoPro telemetry: a phone-like 26 mm-equivalent pinhole, 72 deg across 16:9
+    caplog.clear()
+    with caplog.at_level(logging.WARNING):
+        other = camera_for([tmp_path / "phone.mp4"], 1920, 1080, gopro=False)
+    assert (other.model, other.source, len(other.dist)) == ("pinhole", "approximation", 0)
+    assert 2 * np.degrees(np.arctan(960 / other.focal)) == pytest.approx(71.9, abs=0.1)
+    assert "phone.mp4" in caplog.text and "no GoPro telemetry" in caplog.text
     # the synthetic world's sidecar is found next to the video; --calib wins over it
     write(tmp_path, "GX010001.intrinsics.json", Intrinsics.from_fov(640, 480, 90.0).to_json())
     assert camera_for([video], 320, 240).model == "pinhole"

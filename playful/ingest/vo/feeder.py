@@ -62,7 +62,7 @@ class VOFeeder:
     @classmethod
     def create(cls, rec: Recording, info: VideoInfo, config: IngestConfig, joined) -> "VOFeeder":
         w, h = output_size(info.width, info.height, config.vo_size)
-        camera = camera_for(rec.paths, info.width, info.height, config.calib).scaled(w, h)
+        camera = camera_for(rec.paths, info.width, info.height, config.calib, gopro=info.has_gpmd).scaled(w, h)
         rot = None
         if config.vo_imu and joined is not None:
             image = image_orientation(rec.paths, info.chapter_offsets, joined)  # stabilised video: CORI ⊗ IORI

@@ -92,3 +92,24 @@ def test_a_recording_that_fails_mid_decode_leaves_no_vo_thread(video, tmp_path, 
     (row,) = summary.rows
     assert row["status"] == "error" and "decoder fell over" in row["error"]
     assert not vo_threads()
+
+
+def test_the_lens_approximation_follows_whether_the_video_is_a_gopros(tmp_path, gopro_dir, monkeypatch):
+    import shutil
+
+    from playful.ingest.calibration import OTHER_FOCAL_PER_DIAGONAL
+    from tests.ingest.test_decode import write_video
+
+    cams = []
+    init = VOFeeder.__init__
+    monkeypatch.setattr(VOFeeder, "__init__", lambda self, vo, *a, **k: (cams.append(vo.cam), init(self, vo, *a, **k))[1])
+    (tmp_path / "v").mkdir()
+    write_video(tmp_path / "v" / "phone.mp4", 10, 160, 90)  # no gpmd track, no calibration
+    shutil.copy(gopro_dir / "karma.mp4", tmp_path / "v")
+    summary = ingest(IngestConfig(videos=tmp_path / "v", out=tmp_path / "c", fps=5, size=64, poses="vo", workers=1))
+    assert all(r["status"] == "ok" for r in summary.rows)
+    phone, karma = sorted(cams, key=lambda c: c.width)
+    assert (phone.model, karma.model) == ("pinhole", "fisheye")
+    assert phone.focal == pytest.approx(OTHER_FOCAL_PER_DIAGONAL * np.hypot(160, 90))
+    hfov = 2 * np.degrees(np.arctan(80 / phone.focal))
+    assert 71 < hfov < 73  # a phone's 26 mm-equivalent main camera across 16:9
