@@ -257,8 +257,9 @@ def camera_for(video_paths: Sequence[Path], width: int, height: int, calib: Path
     if found is not None:
         return load_calibration(found, width, height)
     cam = approximate_camera(width, height, gopro)
-    lens = ("a GoPro Wide lens (equidistant fisheye" if gopro else
-            "no GoPro telemetry, so a 26 mm-equivalent phone-like lens (pinhole")
-    log.warning("%s: no --calib and no intrinsics file; assuming %s, %.0f px focal length at %dx%d). "
-                "Pass --calib for accurate poses.", video_paths[0], lens, cam.focal, width, height)
+    what = ("no --calib and no intrinsics file; assuming a GoPro Wide lens (equidistant fisheye" if gopro else
+            "no --calib, no intrinsics file and no GoPro telemetry; assuming a 26 mm-equivalent lens like a "
+            "phone's (pinhole")
+    log.warning("%s: %s, %.0f px focal length at %dx%d). Pass --calib for accurate poses.", video_paths[0], what,
+                cam.focal, width, height)
     return cam
