@@ -4,8 +4,8 @@ The action of frame t is the translation of ``inv(T_wc[t]) @ T_wc[t+1]`` (camera
 t+1's centre in camera t's frame; ``geometry.relative_actions``) plus the rotation
 delta as a rotation vector. It is valid only when both poses are valid (and, for VO,
 in the same segment: poses after a re-initialisation are not comparable with those
-before), so the last frame never has one; every field is NaN where not valid, so an invalid action can
-never pass for a zero motion.
+before), so the last frame never has one; every field is NaN where not valid, so an
+invalid action can never pass for a zero motion.
 
 Normalisations (``ACTION_NORMS``, the ``--action-norm`` strings):
 

@@ -147,8 +147,8 @@ def _meta(rec: dict, seg: fmt.Segment, row: dict, offset: int) -> dict:
     return {"key": fmt.sample_key(rec["id"], t), "recording": rec["id"], "recording_name": rec["name"],
             "env": rec["env"], "task": rec["task"], "split": seg.split, "frame_index": t, "time": row["time"],
             "pose": row["pose"], "pose_valid": row["pose_valid"], "pose_segment": row.get("pose_segment"),
-            "action": row["action"],
-            "raw_action": row["raw_action"], "rot_delta": row["rot_delta"], "action_valid": row["action_valid"],
+            "action": row["action"], "raw_action": row["raw_action"], "rot_delta": row["rot_delta"],
+            "action_valid": row["action_valid"],
             "gripper": _gripper(row["gripper"]), "partner": partner, "offset": offset, "is_context": False}
 
 

@@ -170,12 +170,19 @@ def test_blank_frames_are_invalid_and_vo_recovers(walk):
     assert track.valid[:15].mean() > 0.8 and track.valid[26:].mean() > 0.8
     assert track.segment[30] != track.segment[5]  # after the failure, a new segment
     T, valid, quality, segment = track.at(track.times)
-    np.testing.assert_array_equal(segment, np.where(valid, track.segment, -1))
+    seen = np.unique(track.segment[valid])  # numbered 0, 1, ... among these frames
+    np.testing.assert_array_equal(segment, np.where(valid, np.searchsorted(seen, track.segment), -1))
+    assert segment.max() == len(seen) - 1 >= 1
     actions = compute_actions(T, valid, segment=segment)
     assert not np.any(actions.valid[:-1] & (segment[:-1] != segment[1:]))  # no action spans a failure
-    first = np.flatnonzero(valid[1:] & valid[:-1] & (segment[1:] != segment[:-1])) + 1
-    assert all(not actions.valid[j - 1] for j in first)  # a new segment's first frame keeps its pose
     assert np.all(np.isnan(quality[~valid])) and np.all(quality[valid] >= 0)
+    # kept frames either side of the failure (the failed ones were not kept): both keep their poses
+    kept = track.times[track.valid]
+    T, valid, quality, segment = track.at(kept)
+    assert valid.all() and segment.max() >= 1
+    actions = compute_actions(T, valid, segment=segment)
+    across = np.flatnonzero(segment[1:] != segment[:-1])
+    assert len(across) and not actions.valid[across].any() and actions.valid[across + 1].all()
 
 
 def test_no_feature_is_tracked_inside_the_grabber_mask():

@@ -75,7 +75,8 @@ class VOTrack:
         """(T_wc, valid, quality, segment) at kept-frame ``times`` (each a tracked frame's time).
 
         Poses of different segments are not comparable: an action must not span two
-        (``actions.compute_actions`` takes the segments). ``segment`` is -1 where invalid.
+        (``actions.compute_actions`` takes the segments). ``segment`` numbers the segments
+        of these frames 0, 1, ... in time order; -1 where invalid.
         """
         times = np.asarray(times, dtype=np.float64)
         M = len(times)
@@ -90,7 +91,7 @@ class VOTrack:
         valid = hit & self.valid[k]
         T[valid] = self.T_wc[k[valid]]
         quality[valid] = self.quality[k[valid]]
-        segment[valid] = self.segment[k[valid]]
+        segment[valid] = np.unique(self.segment[k[valid]], return_inverse=True)[1]  # ids grow with time
         return T, valid, quality, segment
 
 
