@@ -23,8 +23,7 @@ CHECKED = ("ACCL", "GYRO", "CORI", "GRAV", "GPS5", "GPS9", "IORI", "MAGN", "SHUT
 def test_streams_match_reference_parser(gopro_dir, ref_extract, name):
     path = gopro_dir / name
     tel = read_telemetry(path)
-    last = read_gpmd_payloads(path)[-1]
-    last_counts = {k.key: k.repeat for _, k in gpmf.walk(gpmf.parse(last.data)) if not k.nested}
+    last_counts = _last_payload_counts(path)
     for fourcc in sorted(set(CHECKED) | set(tel.series)):
         ref_values, ref_times = ref_extract(path, fourcc)
         ours = tel.series.get(fourcc)
@@ -46,8 +45,10 @@ def test_streams_match_reference_parser(gopro_dir, ref_extract, name):
                        {"ACCL", "GYRO", "CORI", "GRAV", "GPS5"})
 
 
-# karma.mp4 stops 67 ms into its last payload, which the container gives 1.001 s: samples there
-SHORT_LAST = {("karma.mp4", "ACCL"): 14, ("karma.mp4", "GYRO"): 28}
+def _last_payload_counts(path) -> dict[str, int]:
+    """Samples per FourCC in the file's last gpmd payload."""
+    last = read_gpmd_payloads(path)[-1]
+    return {k.key: k.repeat for _, k in gpmf.walk(gpmf.parse(last.data)) if not k.nested}
 
 
 def test_short_last_payload_against_the_reference(gopro_dir, ref_extract):
@@ -55,7 +56,11 @@ def test_short_last_payload_against_the_reference(gopro_dir, ref_extract):
     tel = read_telemetry(path)
     with av.open(str(path)) as c:
         video_end = float(c.streams.video[0].duration * c.streams.video[0].time_base)
-    for (_, fourcc), n_last in SHORT_LAST.items():
+    # the recording stops 67 ms into its last payload, which the container gives 1.001 s
+    counts = _last_payload_counts(path)
+    assert (counts["ACCL"], counts["GYRO"]) == (14, 28)
+    for fourcc in ("ACCL", "GYRO"):
+        n_last = counts[fourcc]
         _, ref = ref_extract(path, fourcc)
         ours = tel.series[fourcc].times
         period = np.median(np.diff(ours))

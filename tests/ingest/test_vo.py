@@ -249,6 +249,18 @@ def _step_errors(vo, Cs):
     return valid, np.degrees(np.arccos(np.clip(np.nan_to_num(cos, nan=-1.0), -1, 1))), np.linalg.norm(a, axis=1)
 
 
+def _feed_handover(vo, Cs, A, B, end: int) -> None:
+    """Frames from centres ``Cs`` (0.2 s apart, with IMU) seeing points ``A`` (ids 0..) before frame
+    ``end`` and ``B`` (new tracks, ids 1000..) from frame ``end - 1`` on: all landmarks leave at once."""
+    for i, C in enumerate(Cs):
+        ids, X = [], []
+        if i < end:
+            ids += list(range(len(A))); X += [A]
+        if i >= end - 1:
+            ids += list(range(1000, 1000 + len(B))); X += [B]
+        _feed(vo, 0.2 * i, C, ids, np.concatenate(X), True)
+
+
 def test_a_replaced_map_starts_at_the_last_posed_frame():
     """With IMU, all landmarks leave the view at once (their tracks end; new tracks began a frame
     before): the new map starts from the last posed frame, so the step into the frame that lost
@@ -258,13 +270,7 @@ def test_a_replaced_map_starts_at_the_last_posed_frame():
     A = rng.uniform([-3, -2, 3], [3, 2, 6], (150, 3))
     B = A + [0, 0, 0.2]  # another set of points, new tracks
     Cs = [np.array([0.04 * i, 0.0, 0.0]) for i in range(25)]
-    for i, C in enumerate(Cs):
-        ids, X = [], []
-        if i < 12:
-            ids += list(range(150)); X += [A]
-        if i >= 11:
-            ids += list(range(1000, 1150)); X += [B]
-        _feed(vo, 0.2 * i, C, ids, np.concatenate(X), True)
+    _feed_handover(vo, Cs, A, B, 12)
     vo.finish()
     valid, err, length = _step_errors(vo, Cs)
     assert vo.maps >= 2 and valid.all()
@@ -347,13 +353,7 @@ def test_a_map_that_starts_after_a_still_stretch_keeps_the_scale():
     B = A + [0.0, 0.0, 0.2]
     Cs = [np.array([0.05 * i, 0.0, 0.0]) for i in range(15)] + [np.array([0.7, 0.0, 0.0])] * 10 \
         + [np.array([0.7 + 0.05 * i, 0.0, 0.02 * i]) for i in range(1, 12)]
-    for i, C in enumerate(Cs):
-        ids, X = [], []
-        if i < 15:
-            ids += list(range(150)); X += [A]
-        if i >= 14:
-            ids += list(range(1000, 1150)); X += [B]
-        _feed(vo, 0.2 * i, C, ids, np.concatenate(X), True)
+    _feed_handover(vo, Cs, A, B, 15)
     vo.finish()
     valid, err, length = _step_errors(vo, Cs)
     true = np.linalg.norm(np.diff(np.array(Cs), axis=0), axis=1)
