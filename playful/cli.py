@@ -365,15 +365,19 @@ def demo(
                             pretrain_steps=pretrain_steps, bc_steps=bc_steps, workers=workers, seed=seed,
                             overwrite=overwrite)
         with _train_progress(False) as progress:
-            bar = progress.add_task("demo", total=None, loss=float("nan"), speed=0.0)
+            bar = [progress.add_task("demo", total=None, loss=float("nan"), speed=0.0)]
 
             def stage(name: str) -> None:
-                progress.reset(bar, description=name, total=None, loss=float("nan"), speed=0.0)
+                # a new task per stage: rich's reset keeps the last stage's total (a stale "0/400")
+                progress.remove_task(bar[0])
+                bar[0] = progress.add_task(name, total=None, loss=float("nan"), speed=0.0)
 
             def step(info) -> None:
-                progress.update(bar, completed=info.step, total=info.steps, loss=info.loss, speed=info.images_per_s)
+                progress.update(bar[0], completed=info.step, total=info.steps, loss=info.loss,
+                                speed=info.images_per_s)
 
             result = run_demo(config, on_stage=stage, on_step=step)
+            progress.remove_task(bar[0])  # the summary below replaces the last stage's bar
     except (ValueError, OSError, RuntimeError) as err:
         fail(str(err))
     table = Table(title="held-out push MSE, unseen room (lower is better)")

@@ -168,3 +168,25 @@ def test_train_eval_and_their_errors(play_shards, tmp_path):
     assert bad.exit_code == 2 and "unknown objective 'simclr'" in bad.output
     missing = runner.invoke(app, ["eval", str(tmp_path / "nothing"), str(play_shards)], env=wide)
     assert missing.exit_code == 2 and "policy.pt" in missing.output
+
+
+def test_demo_output_ends_with_the_table_not_a_stale_progress_bar(tmp_path, monkeypatch):
+    from types import SimpleNamespace
+
+    import playful.demo
+    from playful.demo import DemoResult
+
+    def fake_demo(config, on_stage=None, on_step=None):
+        on_stage("bc BC")
+        for k in range(1, 401, 100):
+            on_step(SimpleNamespace(step=k, steps=400, loss=0.5, images_per_s=100.0))
+        on_stage("report")
+        return DemoResult(str(config.out), {"push": {"BC": 0.04, "PLAY": 0.03, "instance-BYOL": 0.035}}, {},
+                          {"bc BC": 1.0, "report": 0.5}, str(config.out / "report.md"))
+
+    monkeypatch.setattr(playful.demo, "demo", fake_demo)
+    result = runner.invoke(app, ["demo", "--out", str(tmp_path / "d")], env={"COLUMNS": "200"})
+    assert result.exit_code == 0, result.output
+    assert "/400" not in result.output and "report " not in result.output.splitlines()[0]
+    assert "0.0400" in result.output and "0.0300" in result.output
+    assert result.output.rstrip().endswith("report.md")
