@@ -125,6 +125,12 @@ def test_bundle_adjustment_recovers_perturbed_poses_and_points():
     Rb, Cb, Xb, err = bundle_adjust(R0, C0, X0, cam, pt, obs, free, f=160.0, iterations=10)
     assert np.abs(Cb - C).max() < 2e-3 and angle_deg(np.einsum("nji,njk->nik", Rb, R)).max() < 0.05
     assert np.median(err[~bad]) < 0.05 and np.median(err[bad]) > 3.0
+    # the coupling matrix takes one observation per camera and point: a repeated one is refused
+    twice = np.r_[np.arange(len(obs)), 0]
+    with pytest.raises(ValueError, match="more than once"):
+        bundle_adjust(R0, C0, X0, cam[twice], pt[twice], obs[twice], free, f=160.0)
+
+
 def test_vo_undistorts_a_wide_fisheye(tmp_path):
     """150-degree equidistant fisheye (cv2.fisheye model, k1..k4): points undistorted before geometry."""
     video = play_video(tmp_path / "v", seconds=6, seed=4, env="office", fisheye=True, hfov=150)

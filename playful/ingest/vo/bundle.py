@@ -10,7 +10,10 @@ observations are normalised image coordinates; residuals are in pixels (``f``)
 with a Huber loss (iteratively reweighted), so a drifting track costs linearly,
 not quadratically. Levenberg-Marquardt with analytic Jacobians, re-linearised at
 each accepted step; the points are eliminated (Schur complement of their 3x3
-blocks, ``scipy.sparse`` products), leaving a dense system in the free poses.
+blocks), leaving a dense system in the free poses. The pose-point coupling is
+held as a dense (6 poses x 3 points) matrix: for the VO's windows (at most
+``refine.BA_WINDOW`` poses, a few thousand points, tens of MB) BLAS forms the
+Schur complement 2.5x faster than ``scipy.sparse``'s product did.
 (``scipy.optimize.least_squares`` with LSMR converged too slowly on these
 problems, its sparse direct solve on the full system was slower.)
 """
@@ -40,12 +43,14 @@ def bundle_adjust(R: np.ndarray, C: np.ndarray, X: np.ndarray, cam: np.ndarray, 
     points X from observations ``obs[k]`` (normalised) of point ``pt[k]`` in camera ``cam[k]``.
 
     Poses not free fix the gauge (at least one must be fixed; the scale is left where the
-    damped steps keep it). At most ``iterations`` accepted steps. Returns (R, C, X,
-    per-observation pixel error).
+    damped steps keep it). A camera observes a point at most once. At most ``iterations``
+    accepted steps. Returns (R, C, X, per-observation pixel error).
     """
     from scipy.sparse import csr_matrix
 
     n, m, k = len(R), len(X), len(obs)
+    if len(np.unique(np.asarray(cam, np.int64) * max(m, 1) + pt)) != k:
+        raise ValueError("bundle adjustment: a camera observes a point more than once")
     fi = np.flatnonzero(free)
     slot = np.full(n, -1)
     slot[fi] = np.arange(len(fi))
@@ -95,6 +100,9 @@ def bundle_adjust(R: np.ndarray, C: np.ndarray, X: np.ndarray, cam: np.ndarray, 
     c0 = cost(r)
     lam = 1e-3
     ho = np.flatnonzero(has)
+    # sums of per-observation blocks by point and by free pose, as sparse products (np.add.at is slower)
+    to_point = csr_matrix((np.ones(k), (pt, np.arange(k))), shape=(m, k))
+    to_pose = csr_matrix((np.ones(len(ho)), (cs[ho], np.arange(len(ho)))), shape=(nf, len(ho)))
     for _ in range(iterations):
         A, B = blocks(p)
         A = A[ho]
@@ -102,27 +110,25 @@ def bundle_adjust(R: np.ndarray, C: np.ndarray, X: np.ndarray, cam: np.ndarray, 
         wt = np.where(e <= huber_px, 1.0, huber_px / np.maximum(e, 1e-12))[:, None, None]
         rk = r.reshape(k, 2, 1)
         Bt = np.transpose(B, (0, 2, 1))
-        V = np.zeros((m, 3, 3))
-        np.add.at(V, pt, Bt @ (wt * B))
-        gl = np.zeros((m, 3))
-        np.add.at(gl, pt, (Bt @ (wt * rk))[..., 0])
+        V = (to_point @ (Bt @ (wt * B)).reshape(k, 9)).reshape(m, 3, 3)
+        gl = to_point @ (Bt @ (wt * rk))[..., 0]
         At = np.transpose(A, (0, 2, 1))
-        U = np.zeros((nf, 6, 6))
-        np.add.at(U, cs[ho], At @ (wt[ho] * A))
-        gp = np.zeros((nf, 6))
-        np.add.at(gp, cs[ho], (At @ (wt[ho] * rk[ho]))[..., 0])
+        U = (to_pose @ (At @ (wt[ho] * A)).reshape(len(ho), 36)).reshape(nf, 6, 6)
+        gp = to_pose @ (At @ (wt[ho] * rk[ho]))[..., 0]
         Wk = At @ (wt[ho] * B[ho])  # (h, 6, 3) pose-point coupling of each observation
         rows = (6 * cs[ho][:, None, None] + np.arange(6)[None, :, None]).repeat(3, axis=2)
         cols = (3 * pt[ho][:, None, None] + np.arange(3)[None, None, :]).repeat(6, axis=1)
-        W = csr_matrix((Wk.ravel(), (rows.ravel(), cols.ravel())), shape=(6 * nf, 3 * m))
+        Wd = np.zeros((6 * nf, 3 * m))
+        Wd[rows.ravel(), cols.ravel()] = Wk.ravel()
         dU = np.einsum("nii->ni", U)
         dV = np.einsum("mii->mi", V)
         bi = (6 * np.arange(nf)[:, None, None] + np.arange(6)[None, :, None]).repeat(6, axis=2)
         improved = False
         for _ in range(6):
             Vi = np.linalg.inv(V + (lam * np.maximum(dV, 1e-9))[:, :, None] * np.eye(3) + 1e-9 * np.eye(3))
-            WVi = csr_matrix(((Wk @ Vi[pt[ho]]).ravel(), (rows.ravel(), cols.ravel())), shape=(6 * nf, 3 * m))
-            S = -(WVi @ W.T).toarray()
+            WVi = np.zeros((6 * nf, 3 * m))
+            WVi[rows.ravel(), cols.ravel()] = (Wk @ Vi[pt[ho]]).ravel()
+            S = -(WVi @ Wd.T)
             S[bi, np.transpose(bi, (0, 2, 1))] += U + (lam * np.maximum(dU, 1e-9))[:, :, None] * np.eye(6) \
                 + 1e-9 * np.eye(6)
             rhs = -gp.ravel() + WVi @ gl.ravel()
@@ -131,7 +137,7 @@ def bundle_adjust(R: np.ndarray, C: np.ndarray, X: np.ndarray, cam: np.ndarray, 
             except np.linalg.LinAlgError:
                 lam *= 10
                 continue
-            dl = np.einsum("mij,mj->mi", Vi, -gl - (W.T @ dp).reshape(m, 3))
+            dl = np.einsum("mij,mj->mi", Vi, -gl - (Wd.T @ dp).reshape(m, 3))
             step = np.concatenate([dp.reshape(nf, 6)[:, :3].ravel(), dp.reshape(nf, 6)[:, 3:].ravel(), dl.ravel()])
             if not np.isfinite(step).all():
                 lam *= 10
