@@ -33,6 +33,15 @@ BA_HUBER_PX = 0.5      # px where the bundle adjustment's loss turns linear: abo
 def refine_segments(frames: list, points: dict, map_first: dict, focal: float, min_points: int) -> None:
     """Refine in place the poses (``R``, ``C``) of the valid ``frames`` and the landmarks ``points``
     (``(map, track id) -> (3,)``); ``map_first`` gives each map's first view."""
+    from threadpoolctl import threadpool_limits
+
+    # one BLAS thread: the products are small, and more threads spin between them (replaying the
+    # benchmark's 18 recordings: the same wall time, 20 % less CPU for the whole VO)
+    with threadpool_limits(1, user_api="blas"):
+        _refine_segments(frames, points, map_first, focal, min_points)
+
+
+def _refine_segments(frames: list, points: dict, map_first: dict, focal: float, min_points: int) -> None:
     first = {id(k): m for m, k in map_first.items()}
     current = -1
     frame_maps: list[tuple[int, ...]] = []
