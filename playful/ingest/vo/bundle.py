@@ -13,7 +13,8 @@ each accepted step; the points are eliminated (Schur complement of their 3x3
 blocks), leaving a dense system in the free poses. The pose-point coupling is
 held as a dense (6 poses x 3 points) matrix: for the VO's windows (at most
 ``refine.BA_WINDOW`` poses, a few thousand points, tens of MB) BLAS forms the
-Schur complement 2.5x faster than ``scipy.sparse``'s product did.
+Schur complement faster than a ``scipy.sparse`` product (with the block sums
+below, the benchmark's seed-1 bundle adjustments take 1.5 s of CPU instead of 4.4).
 (``scipy.optimize.least_squares`` with LSMR converged too slowly on these
 problems, its sparse direct solve on the full system was slower.)
 """
