@@ -3,6 +3,13 @@
     python benchmarks/vo.py                     # play + push at 640x480, 3 recordings of 20 s each
     python benchmarks/vo.py --recordings 1 --seconds 10   # quicker
     python benchmarks/vo.py --videos /tmp/vo/bench   # reuse recordings made before (play/ and push/ inside)
+    python benchmarks/vo.py --seeds 1 2 3 4 5 6 7    # 7 synthetic sets: figures per set and over all of them
+
+No-IMU VO is sensitive to its input: ``RANSAC_PX`` at 1.49 instead of 1.5 turns
+seed 1's pooled play p90 from 6.5 to 77.5 deg (one recording's map goes wrong),
+and another set of recordings gives another p90 (seed 1: 6.5, seed 2: 17.1 deg).
+Judge a change on several seeds (``--seeds``, pooled over all sets at the end),
+not on one set's p90.
 
 For every recording it runs ``play ingest`` three times (fps 5, size 256, one
 worker): ``--poses none`` (the baseline ingest time), ``--poses vo`` with IMU
@@ -181,18 +188,16 @@ def speed(files: list[Path], tmp: Path) -> None:
               f"CPU {c_vo / c_none:.2f}x)")
 
 
-def main() -> None:
-    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--videos", type=Path, default=None, help="folder with play/ and push/ synth recordings")
-    ap.add_argument("--recordings", type=int, default=3)
-    ap.add_argument("--seconds", type=float, default=20.0)
-    ap.add_argument("--seed", type=int, default=1)
-    ap.add_argument("--speed-files", type=Path, nargs="*",
-                    default=[Path(tempfile.gettempdir()) / "playful-bench" / "h264-1080p-180f.mp4"])
-    args = ap.parse_args()
-    tmp = Path(tempfile.mkdtemp(prefix="playful-vo-"))
-    root = args.videos or tmp / "videos"
-    make_videos(root, args.recordings, args.seconds, args.seed)
+def pooled_table(results: dict, times: dict, label: str) -> None:
+    print(f"\npooled over {label} (targets: median <= 3 deg IMU / 5 no IMU, p90 <= 10, invalid < 5 %, scale <= 0.2)")
+    for (kind, use_imu), ms in results.items():
+        t_vo, t_none, c_vo, c_none = times[kind, use_imu]
+        print(f"  {kind:4s} {'IMU   ' if use_imu else 'no IMU'} {pooled(ms)} | ingest {t_vo / t_none:.2f}x without VO"
+              f" (CPU {c_vo / c_none:.2f}x)")
+
+
+def synthetic_set(root: Path, tmp: Path) -> tuple[dict, dict]:
+    """Per-recording figures of one set of play/ and push/ recordings; (metrics, times) per (kind, imu)."""
     results: dict = {}
     times: dict = {}  # (kind, imu) -> [wall with VO, wall without, CPU with, CPU without]
     for kind in ("play", "push"):
@@ -206,12 +211,44 @@ def main() -> None:
                 tv = times.setdefault((kind, use_imu), [0.0, 0.0, 0.0, 0.0])
                 tv[:] = [tv[0] + t_vo, tv[1] + t_none, tv[2] + c_vo, tv[3] + c_none]
                 print(f"{kind:4s} {video.parent.name}/{video.name} {'IMU   ' if use_imu else 'no IMU'} {fmt(m)} | "
-                      f"ingest {t_vo:.2f} s vs {t_none:.2f} s without VO = {t_vo / t_none:.2f}x", flush=True)
-    print("\npooled over recordings (targets: median <= 3 deg IMU / 5 no IMU, p90 <= 10, invalid < 5 %, scale <= 0.2)")
-    for (kind, use_imu), ms in results.items():
-        t_vo, t_none, c_vo, c_none = times[kind, use_imu]
-        print(f"  {kind:4s} {'IMU   ' if use_imu else 'no IMU'} {pooled(ms)} | ingest {t_vo / t_none:.2f}x without VO"
-              f" (CPU {c_vo / c_none:.2f}x)")
+                      f"ingest {t_vo / t_none:.2f}x ({t_vo:.2f} s vs {t_none:.2f} s without VO)", flush=True)
+    return results, times
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--videos", type=Path, default=None, help="folder with play/ and push/ synth recordings (with several --seeds: seed<N>/play, ...); made where missing")
+    ap.add_argument("--recordings", type=int, default=3)
+    ap.add_argument("--seconds", type=float, default=20.0)
+    ap.add_argument("--seeds", type=int, nargs="+", default=[1],
+                    help="synth seeds: one set of recordings each (several: in seed<N>/ under --videos)")
+    ap.add_argument("--speed-files", type=Path, nargs="*",
+                    default=[Path(tempfile.gettempdir()) / "playful-bench" / "h264-1080p-180f.mp4"])
+    args = ap.parse_args()
+    tmp = Path(tempfile.mkdtemp(prefix="playful-vo-"))
+    root = args.videos or tmp / "videos"
+    every: tuple[dict, dict] = ({}, {})
+    per_seed: dict = {}  # (kind, imu) -> [(p90, invalid %) per seed]
+    for seed in args.seeds:
+        folder = root / f"seed{seed}" if len(args.seeds) > 1 else root
+        make_videos(folder, args.recordings, args.seconds, seed)
+        if len(args.seeds) > 1:
+            print(f"\n== seed {seed} ({folder})")
+        results, times = synthetic_set(folder, tmp)
+        pooled_table(results, times, f"the recordings of seed {seed}")
+        for key, ms in results.items():
+            d = np.concatenate([m["dir_errors"] for m in ms if "dir_errors" in m])
+            invalid = 100 * sum(m["invalid"] * m["frames"] for m in ms) / sum(m["frames"] for m in ms)
+            per_seed.setdefault(key, []).append((float(np.percentile(d, 90)), invalid))
+            every[0].setdefault(key, []).extend(ms)
+            total = every[1].setdefault(key, [0.0, 0.0, 0.0, 0.0])
+            total[:] = [a + b for a, b in zip(total, times[key])]
+    if len(args.seeds) > 1:
+        pooled_table(*every, f"all {len(args.seeds)} seeds")
+        print("  per seed (" + " ".join(str(s) for s in args.seeds) + "): p90 deg | invalid %")
+        for (kind, use_imu), rows in per_seed.items():
+            print(f"  {kind:4s} {'IMU   ' if use_imu else 'no IMU'} " + " ".join(f"{p:5.1f}" for p, _ in rows)
+                  + " | " + " ".join(f"{i:4.1f}" for _, i in rows))
     for name, about in REAL_FILES.items():
         real_file(tmp, FIXTURES / name, about)
     speed(args.speed_files, tmp)
