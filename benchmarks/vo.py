@@ -205,7 +205,7 @@ def synthetic_set(root: Path, tmp: Path) -> tuple[dict, dict]:
             nones = [run_ingest(video, tmp / "c_none", poses="none") for _ in range(2)]
             t_none, c_none = min(r[2] for r in nones), min(r[3] for r in nones)
             for use_imu in (True, False):
-                row, frames, t_vo, c_vo = run_ingest(video, tmp / "c_vo", poses="vo", vo_imu=use_imu)
+                _, frames, t_vo, c_vo = run_ingest(video, tmp / "c_vo", poses="vo", vo_imu=use_imu)
                 m = evaluate(video, frames)
                 results.setdefault((kind, use_imu), []).append(m)
                 tv = times.setdefault((kind, use_imu), [0.0, 0.0, 0.0, 0.0])
@@ -217,7 +217,9 @@ def synthetic_set(root: Path, tmp: Path) -> tuple[dict, dict]:
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--videos", type=Path, default=None, help="folder with play/ and push/ synth recordings (with several --seeds: seed<N>/play, ...); made where missing")
+    ap.add_argument("--videos", type=Path, default=None,
+                    help="folder with play/ and push/ synth recordings (several --seeds: seed<N>/play, ...); "
+                         "made where missing")
     ap.add_argument("--recordings", type=int, default=3)
     ap.add_argument("--seconds", type=float, default=20.0)
     ap.add_argument("--seeds", type=int, nargs="+", default=[1],
