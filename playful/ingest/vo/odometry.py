@@ -44,9 +44,9 @@ KEYFRAME_PX = 5.0      # compensated parallax to the last keyframe that makes a 
 STILL_PX = 3.0         # no IMU, no map: motion a rotation explains this well is a zero step
 PAUSE_PX = 0.15        # compensated median flow below this: the camera did not move
 RANSAC_PX = 1.5        # inlier threshold, px at 240 px short side
-HOMOGRAPHY_ITERS = 200  # RANSAC draws of the no-IMU rotation test: enough (99.5 %) for an inlier ratio of 0.4;
-                        # a homography that explains fewer points fails the test anyway, and OpenCV's 2000
-                        # made it 5 ms a frame on real video where no map could start
+HOMOGRAPHY_ITERS = 200  # RANSAC draws of the no-IMU rotation test: enough (99.5 %) to find a homography that
+                        # explains 40 % of the points (below half, the median parallax is an outlier's anyway);
+                        # OpenCV's default 2000 took 5 ms a frame on real video while no map could start
 MIN_ANGLE_DEG = 1.0    # triangulation angle for a landmark
 E_MIN_POINTS = 30      # common tracks for the essential-matrix rotation (no IMU)
 E_AGREE_DEG = 3.0      # ... and its largest disagreement with PnP
