@@ -104,12 +104,21 @@ def fmt(m: dict) -> str:
             f"{m['steps_moving']} moving steps")
 
 
+def pool(ms: list[dict]) -> tuple[np.ndarray, np.ndarray, float]:
+    """Direction errors and scale errors of all moving steps of the recordings ``ms``, and their invalid share."""
+    d = np.concatenate([np.zeros(0)] + [m["dir_errors"] for m in ms if "dir_errors" in m])
+    s = np.concatenate([np.zeros(0)] + [m["scale_errors"] for m in ms if "scale_errors" in m])
+    return d, s, sum(m["invalid"] * m["frames"] for m in ms) / sum(m["frames"] for m in ms)
+
+
+def p90(a: np.ndarray) -> float:
+    return float(np.percentile(a, 90)) if len(a) else float("nan")
+
+
 def pooled(ms: list[dict]) -> str:
-    d = np.concatenate([m["dir_errors"] for m in ms if "dir_errors" in m])
-    s = np.concatenate([m["scale_errors"] for m in ms if "scale_errors" in m])
-    frames = sum(m["frames"] for m in ms)
-    invalid = sum(m["invalid"] * m["frames"] for m in ms) / frames
-    return (f"dir med {np.median(d):5.2f} p90 {np.percentile(d, 90):6.2f} deg | scale {np.median(s):.3f} | "
+    d, s, invalid = pool(ms)
+    median = lambda a: float(np.median(a)) if len(a) else float("nan")  # noqa: E731
+    return (f"dir med {median(d):5.2f} p90 {p90(d):6.2f} deg | scale {median(s):.3f} | "
             f"invalid {100 * invalid:.1f} % | {len(d)} moving steps | ATE mean {np.mean([m['ate'] for m in ms]):.3f} m")
 
 
@@ -239,9 +248,8 @@ def main() -> None:
         results, times = synthetic_set(folder, tmp)
         pooled_table(results, times, f"the recordings of seed {seed}")
         for key, ms in results.items():
-            d = np.concatenate([m["dir_errors"] for m in ms if "dir_errors" in m])
-            invalid = 100 * sum(m["invalid"] * m["frames"] for m in ms) / sum(m["frames"] for m in ms)
-            per_seed.setdefault(key, []).append((float(np.percentile(d, 90)), invalid))
+            d, _, invalid = pool(ms)
+            per_seed.setdefault(key, []).append((p90(d), 100 * invalid))
             every[0].setdefault(key, []).extend(ms)
             total = every[1].setdefault(key, [0.0, 0.0, 0.0, 0.0])
             total[:] = [a + b for a, b in zip(total, times[key])]
