@@ -111,14 +111,14 @@ def pool(ms: list[dict]) -> tuple[np.ndarray, np.ndarray, float]:
     return d, s, sum(m["invalid"] * m["frames"] for m in ms) / sum(m["frames"] for m in ms)
 
 
-def p90(a: np.ndarray) -> float:
-    return float(np.percentile(a, 90)) if len(a) else float("nan")
+def pct(a: np.ndarray, q: float) -> float:
+    """The q-th percentile of ``a``; NaN when it is empty (no step moved)."""
+    return float(np.percentile(a, q)) if len(a) else float("nan")
 
 
 def pooled(ms: list[dict]) -> str:
     d, s, invalid = pool(ms)
-    median = lambda a: float(np.median(a)) if len(a) else float("nan")  # noqa: E731
-    return (f"dir med {median(d):5.2f} p90 {p90(d):6.2f} deg | scale {median(s):.3f} | "
+    return (f"dir med {pct(d, 50):5.2f} p90 {pct(d, 90):6.2f} deg | scale {pct(s, 50):.3f} | "
             f"invalid {100 * invalid:.1f} % | {len(d)} moving steps | ATE mean {np.mean([m['ate'] for m in ms]):.3f} m")
 
 
@@ -249,7 +249,7 @@ def main() -> None:
         pooled_table(results, times, f"the recordings of seed {seed}")
         for key, ms in results.items():
             d, _, invalid = pool(ms)
-            per_seed.setdefault(key, []).append((p90(d), 100 * invalid))
+            per_seed.setdefault(key, []).append((pct(d, 90), 100 * invalid))
             every[0].setdefault(key, []).extend(ms)
             total = every[1].setdefault(key, [0.0, 0.0, 0.0, 0.0])
             total[:] = [a + b for a, b in zip(total, times[key])]
