@@ -9,7 +9,8 @@ No-IMU VO is sensitive to its input: ``RANSAC_PX`` at 1.49 instead of 1.5 turns
 seed 1's pooled play p90 from 6.5 to 77.5 deg (one recording's map goes wrong),
 and another set of recordings gives another p90 (seed 1: 6.5, seed 2: 17.1 deg).
 Judge a change on several seeds (``--seeds``, pooled over all sets at the end),
-not on one set's p90.
+not on one set's p90, and against the spread of the VO's own RANSAC draws
+(``benchmarks/vo_noise.py``).
 
 For every recording it runs ``play ingest`` three times (fps 5, size 256, one
 worker): ``--poses none`` (the baseline ingest time), ``--poses vo`` with IMU

@@ -191,6 +191,30 @@ def test_blank_frames_are_invalid_and_vo_recovers(walk):
     assert len(across) and not actions.valid[across].any() and actions.valid[across + 1].all()
 
 
+def test_another_seed_draws_another_estimate_and_the_same_seed_the_same(walk):
+    """``VOOptions.seed`` (what benchmarks/vo_noise.py varies) reaches the solvers' RANSAC draws: the
+    same seed gives the same poses, another one poses that differ a little and are as often valid."""
+    import av
+
+    cam = load_calibration(walk.with_suffix(".intrinsics.json"))
+    with av.open(str(walk)) as container:
+        frames = [(f.to_ndarray(format="gray"), float(f.time)) for f in container.decode(video=0)]
+    tracks = []
+    for seed in (0, 0, 1):
+        vo = VisualOdometry(cam, VOOptions(use_imu=False, seed=seed))
+        for gray, t in frames:
+            vo.add(gray, t)
+        tracks.append(vo.finish())
+    first, again, other = tracks
+    np.testing.assert_array_equal(first.T_wc, again.T_wc)
+    np.testing.assert_array_equal(first.valid, again.valid)
+    assert first.valid.mean() > 0.9 and other.valid.mean() > 0.9
+    both = first.valid & other.valid
+    moved = np.linalg.norm(first.T_wc[both, :3, 3] - other.T_wc[both, :3, 3], axis=1)
+    path = np.linalg.norm(np.diff(first.T_wc[both, :3, 3], axis=0), axis=1).sum()
+    assert moved.max() > 0 and moved.max() < 0.05 * path
+
+
 def test_no_feature_is_tracked_inside_the_grabber_mask():
     cam = approximate_camera(320, 240)
     vo = VisualOdometry(cam, VOOptions(mask=(0.25, 0.5, 0.75, 1.0)))
@@ -330,8 +354,8 @@ def test_an_initialisation_that_times_out_goes_on_from_its_latest_placed_frame(m
     Cs = [np.zeros(3)] * 36 + [np.array([0.08 * i, 0, 0.02 * i]) for i in range(1, 15)]
     real = od.translation_known_rotation
 
-    def fails_early(x1, x2, R21, thr):
-        t, inl = real(x1, x2, R21, thr)
+    def fails_early(x1, x2, R21, thr, seed=0):
+        t, inl = real(x1, x2, R21, thr, seed)
         return (None, np.zeros(len(x1), bool)) if vo.frames[-1].time < 3.85 else (t, inl)
 
     monkeypatch.setattr(od, "translation_known_rotation", fails_early)

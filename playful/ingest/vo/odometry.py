@@ -61,6 +61,9 @@ class VOOptions:
     track_size: int = 240     # short side of the tracking image, pixels
     max_features: int | None = None  # tracked points; None: 120 with IMU rotations, 200 without
     use_imu: bool = True
+    seed: int = 0             # draws of the VO's own RANSAC solvers (OpenCV's RANSAC and USAC draw the same
+                              # whatever it is): another seed gives another, equally likely estimate, and
+                              # benchmarks/vo_noise.py judges a change against that spread
 
 
 @dataclass
@@ -137,7 +140,6 @@ class VisualOdometry:
         self.kf_px, self.pause_px, self.still_px = KEYFRAME_PX * g, PAUSE_PX * g, STILL_PX * g
         self.ransac = RANSAC_PX * s * self.px
         self.min_landmarks = MIN_INLIERS if self.imu is not None else MIN_LANDMARKS_NO_IMU
-        cv2.setRNGSeed(0)  # OpenCV's RANSAC draws from a global generator: same video, same poses
         self.tracker = Tracker.for_vo(camera, options.mask, self.imu is not None, options.max_features)
         self.frames: list[_Frame] = []
         self.R0_imu_inv = None
@@ -318,7 +320,7 @@ class VisualOdometry:
             if fr.par[1] < self.init_px:
                 self._rotation_only(fr, R21, support)
                 return
-            t21, inl = translation_known_rotation(x1, x2, R21, self.ransac)
+            t21, inl = translation_known_rotation(x1, x2, R21, self.ransac, self.opt.seed)
         else:
             # without IMU a frame is called rotation-only (a zero step) only when a pure rotation
             # explains its motion to within STILL_PX; otherwise it waits for the map (and PnP)
@@ -483,7 +485,7 @@ class VisualOdometry:
         x = fr.xn[idx]
         if fr.R_imu is not None and self.kf is not None and self.kf.R_imu is not None:
             R = fr.R_imu
-            C, inl = centre_known_rotation(R, X, x, self.ransac)
+            C, inl = centre_known_rotation(R, X, x, self.ransac, self.opt.seed)
         else:
             R, C, inl = pnp(X, x, prev, self.ransac)
             if C is not None:
@@ -539,7 +541,7 @@ class VisualOdometry:
         d = R_e.T @ R
         if np.degrees(np.arccos(np.clip((np.trace(d) - 1) / 2, -1, 1))) > E_AGREE_DEG:
             return R, C, inl
-        C_e, inl_e = centre_known_rotation(R_e, X, x, self.ransac)
+        C_e, inl_e = centre_known_rotation(R_e, X, x, self.ransac, self.opt.seed)
         if C_e is None or inl_e.sum() < 0.8 * inl.sum():
             return R, C, inl
         return R_e, C_e, inl_e

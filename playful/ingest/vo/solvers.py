@@ -44,13 +44,20 @@ def project(R_wc, C, X):
         return Y[:, :2] / z[:, None], z
 
 
-def translation_known_rotation(x1, x2, R21, thr: float):
+def _draws(n: int, seed: int) -> np.random.Generator:
+    """RANSAC's generator for ``n`` points: seeded by the count alone, so that a frame's estimate
+    does not depend on the frames before it; another ``seed`` gives other draws (seed 0: those
+    of earlier releases)."""
+    return np.random.default_rng(n if seed == 0 else [seed, n])
+
+
+def translation_known_rotation(x1, x2, R21, thr: float, seed: int = 0):
     """Unit t21 with t . ((R21 x1) x x2) = 0 by 2-point RANSAC + least squares; sign by cheirality."""
     a = np.cross(bearing(x1) @ R21.T, bearing(x2))
     n = len(a)
     if n < 2:
         return None, np.zeros(n, bool)
-    rng = np.random.default_rng(n)
+    rng = _draws(n, seed)
     pairs = rng.integers(0, n, size=(RANSAC_ITERS * 2, 2))
     pairs = pairs[pairs[:, 0] != pairs[:, 1]]
     ts = np.cross(a[pairs[:, 0]], a[pairs[:, 1]])
@@ -78,7 +85,7 @@ def translation_known_rotation(x1, x2, R21, thr: float):
     return best, best_inl
 
 
-def centre_known_rotation(R_wc, X, x, thr: float):
+def centre_known_rotation(R_wc, X, x, thr: float, seed: int = 0):
     """Camera centre from landmarks with a known rotation: c x (Y - c) = 0, 2-point RANSAC.
 
     Each point gives two linear equations in c; their 3x3 normal equations are formed
@@ -109,7 +116,7 @@ def centre_known_rotation(R_wc, X, x, thr: float):
         r = np.sqrt(d[:, 0] ** 2 + d[:, 1] ** 2)
         return np.where(Z[:, 2] > 0, r, np.inf), Z[:, 2]
 
-    rng = np.random.default_rng(n)
+    rng = _draws(n, seed)
     # all hypotheses at once: two points, four equations, normal equations of 3 unknowns
     pairs = np.sort(rng.integers(0, n, size=(RANSAC_ITERS, 2)), axis=1)
     pairs = pairs[pairs[:, 0] != pairs[:, 1]]

@@ -18,8 +18,8 @@ def landmarks_seen_from(R_wc, C, n, rng, noise_px=0.3):
     return X, x
 
 
-@pytest.mark.parametrize("seed", [0, 1, 2])
-def test_centre_with_known_rotation_despite_outliers(seed):
+@pytest.mark.parametrize("seed,draws", [(0, 0), (1, 0), (2, 0), (0, 1), (1, 7)])
+def test_centre_with_known_rotation_despite_outliers(seed, draws):
     rng = np.random.default_rng(seed)
     R = rotvec_to_matrix(rng.normal(0, 0.3, 3))
     C = rng.normal(0, 1, 3)
@@ -28,7 +28,7 @@ def test_centre_with_known_rotation_despite_outliers(seed):
     bad = rng.choice(120, 40, replace=False)
     x[bad] += rng.uniform(-0.3, 0.3, (40, 2))  # a third of the tracks drifted (tens of pixels)
     outliers = np.linalg.norm(x - clean, axis=1) > 3 * PX
-    c, inliers = centre_known_rotation(R, X, x, 1.5 * PX)
+    c, inliers = centre_known_rotation(R, X, x, 1.5 * PX, seed=draws)
     assert np.linalg.norm(c - C) < 0.01
     assert not (inliers & outliers).any()
     assert inliers.sum() >= 0.9 * (120 - outliers.sum())
@@ -42,7 +42,8 @@ def test_centre_needs_three_consistent_points():
     assert c is None and inliers.sum() < 3
 
 
-def test_translation_direction_with_known_rotation():
+@pytest.mark.parametrize("draws", [0, 3])
+def test_translation_direction_with_known_rotation(draws):
     """t . (R x1 x x2) = 0: the direction (not the length) of the second camera's translation, with sign."""
     rng = np.random.default_rng(4)
     R21 = rotvec_to_matrix(np.array([0.02, -0.1, 0.01]))
@@ -52,7 +53,7 @@ def test_translation_direction_with_known_rotation():
     x1 = X1[:, :2] / X1[:, 2:3] + rng.normal(0, 0.1 * PX, (150, 2))
     x2 = X2[:, :2] / X2[:, 2:3] + rng.normal(0, 0.1 * PX, (150, 2))
     x2[:30] += rng.uniform(-0.2, 0.2, (30, 2))
-    t, inliers = translation_known_rotation(x1, x2, R21, 1.5 * PX)
+    t, inliers = translation_known_rotation(x1, x2, R21, 1.5 * PX, seed=draws)
     angle = np.degrees(np.arccos(np.clip(t @ t21 / np.linalg.norm(t21), -1, 1)))
     assert angle < 1.0 and abs(np.linalg.norm(t) - 1) < 1e-9
     assert inliers[30:].mean() > 0.9

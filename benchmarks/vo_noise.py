@@ -1,0 +1,242 @@
+"""Judge a VO change against the VO's own noise: the same recordings replayed with other RANSAC draws.
+
+    python benchmarks/vo_noise.py --json base.json        # 7 synthetic sets, 6 draws, no IMU; keep the figures
+    python benchmarks/vo_noise.py --baseline base.json    # after a change: the same, against those figures
+    python benchmarks/vo_noise.py --seeds 1 2 --draws 3 --imu   # quicker; with IMU rotations too
+
+Why: without IMU, one synthetic set's figures move by several degrees with a change
+that only alters which RANSAC samples are drawn (``benchmarks/vo.py``'s docstring
+has an example), so one set's p90 cannot tell a better VO from a luckier one. Each
+draw here (``VOOptions.seed``) is another, equally likely run of the same VO on the
+same frames. A change is worth keeping when it moves the pooled count of bad steps
+(direction error over 10 deg, among the moving steps of all recordings of a kind)
+by more than its spread over the draws, and makes no set worse in every draw.
+
+How: each recording, made as ``benchmarks/vo.py`` makes them (under ``--videos``:
+seed<N>/play and seed<N>/push with several ``--seeds``), is ingested once with
+``--poses vo`` while the grey frames and IMU rotations the VO is offered are
+recorded. ``VisualOdometry`` then runs on them again for every draw, with the
+ingest's pacing (``Tracker.wants``) and options: draw 0 gives the ingest's poses.
+The replays run in ``--workers`` processes. Figures are those of ``benchmarks/vo.py``
+(steps where the true camera moves more than 1 cm between kept frames).
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import multiprocessing
+import os
+import pickle
+import shutil
+import sys
+import tempfile
+import time
+from contextlib import contextmanager
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from playful.ingest.poses import poses_at
+from playful.ingest.trajectories import read_trajectory
+from playful.ingest.vo.feeder import VOFeeder
+from playful.ingest.vo.metrics import pose_metrics
+from playful.ingest.vo.odometry import VisualOdometry, VOOptions
+from vo import make_videos, pct, pool, run_ingest  # benchmarks/vo.py, beside this script
+
+BAD_DEG = 10.0  # a step's direction error that counts as bad: the p90 target
+
+
+@dataclass
+class Capture:
+    """What the VO was fed during one recording's ingest, and the truth at its kept frames."""
+
+    name: str              # seed<N>/<kind>/<room>
+    kind: str              # play or push
+    set_seed: int
+    camera: object
+    options: VOOptions
+    frames: list           # (grey frame at tracking size, time s) in the order offered
+    imu: list              # the IMU rotation source's answer at each frame's time (None without one)
+    kept: np.ndarray       # kept-frame times
+    T_true: np.ndarray
+    v_true: np.ndarray
+
+
+@contextmanager
+def recording_vo_input(into: list):
+    """Record every frame a ``VOFeeder`` is offered as ``(camera, options, grey, time, IMU rotation)``."""
+    original = VOFeeder._add
+
+    def add(self, frame, time, kept):
+        gray = frame if isinstance(frame, np.ndarray) else self._grey(frame)
+        into.append((self.vo.cam, self.vo.opt, gray.copy(), float(time),
+                     None if self.vo.imu is None else self.vo.imu(float(time))))
+        return original(self, gray, time, kept)
+
+    VOFeeder._add = add
+    try:
+        yield
+    finally:
+        VOFeeder._add = original
+
+
+def capture(video: Path, kind: str, set_seed: int, tmp: Path) -> Capture:
+    fed: list = []
+    with recording_vo_input(fed):
+        _, frames, _, _ = run_ingest(video, tmp / "capture", poses="vo", vo_imu=True)
+    truth = poses_at(read_trajectory(video.with_suffix(".tum"), "tum"), times=np.array(frames["time"]),
+                     source_indices=np.array(frames["source_index"]))
+    return Capture(f"seed{set_seed}/{kind}/{video.parent.name}", kind, set_seed, fed[0][0], fed[0][1],
+                   [(g, t) for _, _, g, t, _ in fed], [r for *_, r in fed], np.array(frames["time"]),
+                   truth.T_wc, truth.valid)
+
+
+CAPTURES: list[Capture] = []  # the parent's captures; each worker loads them from a file (_load)
+
+
+def _load(path: Path) -> None:
+    CAPTURES[:] = pickle.loads(path.read_bytes())
+
+
+def replay(task: tuple[int, bool, int]) -> tuple[dict, float]:
+    """(metrics, VO CPU seconds) of capture ``i`` replayed with or without IMU at draw ``draw``."""
+    import cv2
+
+    cv2.setNumThreads(1)  # one process per core already
+    i, imu, draw = task
+    c = CAPTURES[i]
+    rotation = {t: R for (_, t), R in zip(c.frames, c.imu)}
+    vo = VisualOdometry(c.camera, dataclasses.replace(c.options, use_imu=imu, seed=draw),
+                        rotation.get if imu else None)
+    kept = set(np.round(c.kept, 6))
+    cpu = time.process_time()
+    for gray, t in c.frames:
+        k = round(t, 6) in kept
+        if vo.tracker.wants(k):
+            vo.add(gray, t, k)
+    T, valid, _, segment = vo.finish().at(c.kept)
+    cpu = time.process_time() - cpu
+    return pose_metrics(T, valid, c.T_true, c.v_true, moving=0.01, segment=segment), cpu
+
+
+def figures(metrics: list[dict], sets: list[int]) -> dict:
+    """Pooled figures of one kind's recordings at one draw (``metrics`` aligned with ``sets``)."""
+    d, _, invalid = pool(metrics)
+    over = [pct(m.get("dir_errors", np.zeros(0)), 90) > BAD_DEG for m in metrics]
+    return {"median": pct(d, 50), "p90": pct(d, 90), "bad": int((d > BAD_DEG).sum()), "steps": len(d),
+            "invalid": 100 * invalid, "recordings_over": int(sum(over)),
+            "set_p90": {str(s): pct(pool([m for m, t in zip(metrics, sets) if t == s])[0], 90)
+                        for s in sorted(set(sets))}}
+
+
+def summarise(results: dict, draws: list[int]) -> dict:
+    """{mode: {kind: {figure: [value per draw]}, "cpu_ms": ...}} from {(i, imu, draw): (metrics, cpu)}."""
+    out: dict = {}
+    for imu in sorted({k[1] for k in results}):
+        mode = out.setdefault("imu" if imu else "no_imu", {})
+        cpu = sum(results[k][1] for k in results if k[1] == imu)
+        kept = sum(len(CAPTURES[k[0]].kept) for k in results if k[1] == imu)
+        mode["cpu_ms_per_kept_frame"] = 1000 * cpu / max(kept, 1)
+        for kind in ("play", "push"):
+            idx = [i for i, c in enumerate(CAPTURES) if c.kind == kind]
+            per_draw = [figures([results[i, imu, dr][0] for i in idx], [CAPTURES[i].set_seed for i in idx])
+                        for dr in draws]
+            mode[kind] = {key: [f[key] for f in per_draw] for key in per_draw[0]}
+            mode[kind]["set_p90"] = {s: [f["set_p90"][s] for f in per_draw] for s in per_draw[0]["set_p90"]}
+    return out
+
+
+def spread(values: list[float]) -> str:
+    return f"mean {np.mean(values):.1f} ({min(values):g}-{max(values):g})"
+
+
+def report(summary: dict, draws: list[int], sets: list[int], baseline: dict | None, workers: int) -> None:
+    for mode, data in summary.items():
+        n = {kind: sum(1 for c in CAPTURES if c.kind == kind) for kind in ("play", "push")}
+        print(f"\n{mode.replace('_', ' ')}: {len(draws)} draws of {n['play']} play and {n['push']} push recordings "
+              f"(sets {' '.join(map(str, sets))}); VO CPU {data['cpu_ms_per_kept_frame']:.2f} ms per kept frame "
+              f"({workers} workers: compare CPU only at the same count)")
+        print(f"  draw | {'play':^44s} | {'push':^44s}")
+        print("       | " + " | ".join(["  med    p90  bad steps  invalid  rec p90>10"] * 2))
+        for j, dr in enumerate(draws):
+            cells = []
+            for kind in ("play", "push"):
+                f = data[kind]
+                cells.append(f"{f['median'][j]:5.2f} {f['p90'][j]:6.2f} {f['bad'][j]:5d}/{f['steps'][j]:<5d}"
+                             f" {f['invalid'][j]:5.1f} %  {f['recordings_over'][j]:3d}/{n[kind]:<3d}   ")
+            print(f"  {dr:4d} | " + " | ".join(cells))
+        for kind in ("play", "push"):
+            f = data[kind]
+            line = f"  {kind} bad steps over the draws: {spread(f['bad'])}"
+            old = (baseline or {}).get(mode, {}).get(kind)
+            if old:
+                lo, hi = min(old["bad"]), max(old["bad"])
+                where = ("below the baseline's range in every draw" if max(f["bad"]) < lo else
+                         "above the baseline's range in every draw" if min(f["bad"]) > hi else
+                         "within the baseline's spread")
+                line += f"; baseline {spread(old['bad'])}: {where}"
+            print(line)
+        print(f"  p90 of each set (sets {' '.join(map(str, sets))}) in every draw; "
+              f"'!' where over {BAD_DEG:g} in all draws")
+        for kind in ("play", "push"):
+            sp = data[kind]["set_p90"]
+            old = (baseline or {}).get(mode, {}).get(kind, {}).get("set_p90", {})
+            for j, dr in enumerate(draws):
+                print(f"    {kind} draw {dr}: " + " ".join(f"{sp[str(s)][j]:5.1f} " for s in sets))
+            print(f"    {kind} mean  : " + " ".join(
+                f"{np.mean(sp[str(s)]):5.1f}{'!' if min(sp[str(s)]) > BAD_DEG else ' '}" for s in sets))
+            if old:
+                print(f"    {kind} before: " + " ".join(
+                    f"{np.mean(old[str(s)]):5.1f}{'!' if min(old[str(s)]) > BAD_DEG else ' '}" if str(s) in old
+                    else "    - " for s in sets))
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--videos", type=Path, default=None,
+                    help="folder of synth recordings as benchmarks/vo.py --videos (several --seeds: seed<N>/); "
+                         "made where missing (default: a temporary folder)")
+    ap.add_argument("--seeds", type=int, nargs="+", default=[1, 2, 3, 4, 5, 6, 7], help="synth sets")
+    ap.add_argument("--recordings", type=int, default=3, help="per kind and set, where a set is made")
+    ap.add_argument("--seconds", type=float, default=20.0, help="length of each recording, where a set is made")
+    ap.add_argument("--draws", type=int, default=6, help="RANSAC draws (VOOptions.seed 0, 1, ...)")
+    ap.add_argument("--imu", action="store_true", help="also replay with IMU rotations")
+    ap.add_argument("--workers", type=int, default=os.cpu_count() or 1)
+    ap.add_argument("--json", type=Path, help="write the figures here (a baseline for --baseline)")
+    ap.add_argument("--baseline", type=Path, help="figures written before by --json: compare against them")
+    args = ap.parse_args()
+    baseline = json.loads(args.baseline.read_text())["modes"] if args.baseline else None
+    tmp = Path(tempfile.mkdtemp(prefix="playful-vo-noise-"))
+    root = args.videos or tmp / "videos"
+    t0 = time.perf_counter()
+    for seed in args.seeds:
+        folder = root / f"seed{seed}" if len(args.seeds) > 1 else root
+        make_videos(folder, args.recordings, args.seconds, seed)
+        for kind in ("play", "push"):
+            for video in sorted((folder / kind).rglob("GX01*.MP4")):
+                CAPTURES.append(capture(video, kind, seed, tmp))
+    print(f"captured {len(CAPTURES)} recordings ({sum(len(c.frames) for c in CAPTURES)} frames) in "
+          f"{time.perf_counter() - t0:.0f} s", flush=True)
+    draws = list(range(args.draws))
+    tasks = [(i, imu, dr) for imu in ([False, True] if args.imu else [False]) for dr in draws
+             for i in range(len(CAPTURES))]
+    t0 = time.perf_counter()
+    # spawned workers: forking after the ingests' threads (decoder, OpenCV's pool) can deadlock
+    saved = tmp / "captures.pkl"
+    saved.write_bytes(pickle.dumps(CAPTURES, protocol=pickle.HIGHEST_PROTOCOL))
+    with multiprocessing.get_context("spawn").Pool(args.workers, _load, (saved,)) as workers:
+        results = dict(zip(tasks, workers.map(replay, tasks, chunksize=1)))
+    shutil.rmtree(tmp, ignore_errors=True)
+    print(f"{len(tasks)} replays in {time.perf_counter() - t0:.0f} s")
+    summary = summarise(results, draws)
+    report(summary, draws, args.seeds, baseline, args.workers)
+    if args.json:
+        args.json.write_text(json.dumps({"sets": args.seeds, "draws": draws, "modes": summary}, indent=1))
+        print(f"\nfigures written to {args.json}")
+
+
+if __name__ == "__main__":
+    sys.exit(main())
