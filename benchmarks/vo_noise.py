@@ -1,8 +1,11 @@
 """Judge a VO change against the VO's own noise: the same recordings replayed with other RANSAC draws.
 
-    python benchmarks/vo_noise.py --json base.json        # 7 synthetic sets, 6 draws, no IMU; keep the figures
-    python benchmarks/vo_noise.py --baseline base.json    # after a change: the same, against those figures
+    python benchmarks/vo_noise.py --videos /tmp/vo-sets --json base.json   # 7 synthetic sets, 6 draws, no IMU
+    python benchmarks/vo_noise.py --videos /tmp/vo-sets --baseline base.json   # after a change, against it
     python benchmarks/vo_noise.py --seeds 1 2 --draws 3 --imu   # quicker; with IMU rotations too
+
+On 2 cores the first line takes about 6 minutes: 3 to make the sets (kept in
+``--videos`` for the next run), 1 to capture the VO's input, 2 for the replays.
 
 Why: without IMU, one synthetic set's figures move by several degrees with a change
 that only alters which RANSAC samples are drawn (``benchmarks/vo.py``'s docstring
