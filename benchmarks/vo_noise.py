@@ -5,7 +5,8 @@
     python benchmarks/vo_noise.py --seeds 1 2 --draws 3 --imu   # quicker; with IMU rotations too
 
 On 2 cores the first line takes about 6 minutes: 3 to make the sets (kept in
-``--videos`` for the next run), 1 to capture the VO's input, 2 for the replays.
+``--videos`` for the next run), half a minute to capture the VO's input, 2 for
+the replays.
 
 Why: without IMU, one synthetic set's figures move by several degrees with a change
 that only alters which RANSAC samples are drawn (``benchmarks/vo.py``'s docstring
