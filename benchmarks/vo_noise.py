@@ -57,12 +57,11 @@ BAD_DEG = 10.0  # a step's direction error that counts as bad: the p90 target
 class Capture:
     """What the VO was fed during one recording's ingest, and the truth at its kept frames."""
 
-    name: str              # seed<N>/<kind>/<room>
     kind: str              # play or push
     set_seed: int
     camera: object
     options: VOOptions
-    frames: list           # (grey frame at tracking size, time s) in the order offered
+    frames: list           # (grey frame at tracking size, time s, kept) in the order offered
     imu: list              # the IMU rotation source's answer at each frame's time (None without one)
     kept: np.ndarray       # kept-frame times
     T_true: np.ndarray
@@ -71,12 +70,12 @@ class Capture:
 
 @contextmanager
 def recording_vo_input(into: list):
-    """Record every frame a ``VOFeeder`` is offered as ``(camera, options, grey, time, IMU rotation)``."""
+    """Record every frame a ``VOFeeder`` is offered as ``(camera, options, (grey, time, kept), IMU rotation)``."""
     original = VOFeeder._add
 
     def add(self, frame, time, kept):
         gray = frame if isinstance(frame, np.ndarray) else self._grey(frame)
-        into.append((self.vo.cam, self.vo.opt, gray.copy(), float(time),
+        into.append((self.vo.cam, self.vo.opt, (gray.copy(), float(time), kept),
                      None if self.vo.imu is None else self.vo.imu(float(time))))
         return original(self, gray, time, kept)
 
@@ -91,11 +90,12 @@ def capture(video: Path, kind: str, set_seed: int, tmp: Path) -> Capture:
     fed: list = []
     with recording_vo_input(fed):
         _, frames, _, _ = run_ingest(video, tmp / "capture", poses="vo", vo_imu=True)
+    if not fed:
+        raise SystemExit(f"{video}: the ingest offered the VO no frames")
     truth = poses_at(read_trajectory(video.with_suffix(".tum"), "tum"), times=np.array(frames["time"]),
                      source_indices=np.array(frames["source_index"]))
-    return Capture(f"seed{set_seed}/{kind}/{video.parent.name}", kind, set_seed, fed[0][0], fed[0][1],
-                   [(g, t) for _, _, g, t, _ in fed], [r for *_, r in fed], np.array(frames["time"]),
-                   truth.T_wc, truth.valid)
+    return Capture(kind, set_seed, fed[0][0], fed[0][1], [f for _, _, f, _ in fed], [r for *_, r in fed],
+                   np.array(frames["time"]), truth.T_wc, truth.valid)
 
 
 CAPTURES: list[Capture] = []  # the parent's captures; each worker loads them from a file (_load)
@@ -112,15 +112,13 @@ def replay(task: tuple[int, bool, int]) -> tuple[dict, float]:
     cv2.setNumThreads(1)  # one process per core already
     i, imu, draw = task
     c = CAPTURES[i]
-    rotation = {t: R for (_, t), R in zip(c.frames, c.imu)}
+    rotation = {t: R for (_, t, _), R in zip(c.frames, c.imu)}
     vo = VisualOdometry(c.camera, dataclasses.replace(c.options, use_imu=imu, seed=draw),
                         rotation.get if imu else None)
-    kept = set(np.round(c.kept, 6))
     cpu = time.process_time()
-    for gray, t in c.frames:
-        k = round(t, 6) in kept
-        if vo.tracker.wants(k):
-            vo.add(gray, t, k)
+    for gray, t, kept in c.frames:
+        if vo.tracker.wants(kept):
+            vo.add(gray, t, kept)
     T, valid, _, segment = vo.finish().at(c.kept)
     cpu = time.process_time() - cpu
     return pose_metrics(T, valid, c.T_true, c.v_true, moving=0.01, segment=segment), cpu
@@ -137,7 +135,8 @@ def figures(metrics: list[dict], sets: list[int]) -> dict:
 
 
 def summarise(results: dict, draws: list[int]) -> dict:
-    """{mode: {kind: {figure: [value per draw]}, "cpu_ms": ...}} from {(i, imu, draw): (metrics, cpu)}."""
+    """{mode: {kind: {figure: [value per draw]}, "cpu_ms_per_kept_frame": ...}} from
+    {(capture, imu, draw): (metrics, CPU s)}."""
     out: dict = {}
     for imu in sorted({k[1] for k in results}):
         mode = out.setdefault("imu" if imu else "no_imu", {})
