@@ -43,12 +43,17 @@ from pathlib import Path
 
 import numpy as np
 
-from playful.ingest.poses import poses_at
-from playful.ingest.trajectories import read_trajectory
-from playful.ingest.vo.feeder import VOFeeder
-from playful.ingest.vo.metrics import pose_metrics
-from playful.ingest.vo.odometry import VisualOdometry, VOOptions
-from vo import make_videos, pct, pool, run_ingest  # benchmarks/vo.py, beside this script
+# the checkout this script is in, before an installed playful: comparing a change made in another
+# worktree would otherwise measure whichever checkout the editable install points at
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+import playful  # noqa: E402
+from playful.ingest.poses import poses_at  # noqa: E402
+from playful.ingest.trajectories import read_trajectory  # noqa: E402
+from playful.ingest.vo.feeder import VOFeeder  # noqa: E402
+from playful.ingest.vo.metrics import pose_metrics  # noqa: E402
+from playful.ingest.vo.odometry import VisualOdometry, VOOptions  # noqa: E402
+from vo import make_videos, pct, pool, run_ingest  # noqa: E402 - benchmarks/vo.py, beside this script
 
 BAD_DEG = 10.0  # a step's direction error that counts as bad: the p90 target
 
@@ -221,7 +226,7 @@ def main() -> None:
         for kind in ("play", "push"):
             for video in sorted((folder / kind).rglob("GX01*.MP4")):
                 CAPTURES.append(capture(video, kind, seed, tmp))
-    print(f"captured {len(CAPTURES)} recordings ({sum(len(c.frames) for c in CAPTURES)} frames) in "
+    print(f"playful from {Path(playful.__file__).parent}; captured {len(CAPTURES)} recordings ({sum(len(c.frames) for c in CAPTURES)} frames) in "
           f"{time.perf_counter() - t0:.0f} s", flush=True)
     draws = list(range(args.draws))
     tasks = [(i, imu, dr) for imu in ([False, True] if args.imu else [False]) for dr in draws
