@@ -91,6 +91,11 @@ def segment_of(frames: dict) -> np.ndarray:
     return np.array([-1 if s is None else s for s in frames["pose_segment"]])
 
 
+def set_folder(root: Path, seed: int, seeds: list[int]) -> Path:
+    """Where one synthetic set lives under ``--videos``: the folder itself, or seed<N>/ among several."""
+    return root / f"seed{seed}" if len(seeds) > 1 else root
+
+
 def evaluate(video: Path, frames: dict) -> dict:
     T, valid = frame_poses(frames)
     truth = poses_at(read_trajectory(video.with_suffix(".tum"), "tum"), times=np.array(frames["time"]),
@@ -242,7 +247,7 @@ def main() -> None:
     every: tuple[dict, dict] = ({}, {})
     per_seed: dict = {}  # (kind, imu) -> [(p90, invalid %) per seed]
     for seed in args.seeds:
-        folder = root / f"seed{seed}" if len(args.seeds) > 1 else root
+        folder = set_folder(root, seed, args.seeds)
         make_videos(folder, args.recordings, args.seconds, seed)
         if len(args.seeds) > 1:
             print(f"\n== seed {seed} ({folder})")

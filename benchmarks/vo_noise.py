@@ -53,7 +53,7 @@ from playful.ingest.trajectories import read_trajectory  # noqa: E402
 from playful.ingest.vo.feeder import VOFeeder  # noqa: E402
 from playful.ingest.vo.metrics import pose_metrics  # noqa: E402
 from playful.ingest.vo.odometry import VisualOdometry, VOOptions  # noqa: E402
-from vo import make_videos, pct, pool, run_ingest  # noqa: E402 - benchmarks/vo.py, beside this script
+from vo import make_videos, pct, pool, run_ingest, set_folder  # noqa: E402 - benchmarks/vo.py, beside this script
 
 BAD_DEG = 10.0  # a step's direction error that counts as bad: the p90 target
 
@@ -161,6 +161,11 @@ def spread(values: list[float]) -> str:
     return f"mean {np.mean(values):.1f} ({min(values):g}-{max(values):g})"
 
 
+def marked(p90s: list[float]) -> str:
+    """A set's mean p90 over the draws, with '!' where it misses the target in every draw."""
+    return f"{np.mean(p90s):5.1f}{'!' if min(p90s) > BAD_DEG else ' '}"
+
+
 def report(summary: dict, draws: list[int], sets: list[int], baseline: dict | None, workers: int) -> None:
     for mode, data in summary.items():
         n = {kind: sum(1 for c in CAPTURES if c.kind == kind) for kind in ("play", "push")}
@@ -194,12 +199,10 @@ def report(summary: dict, draws: list[int], sets: list[int], baseline: dict | No
             old = (baseline or {}).get(mode, {}).get(kind, {}).get("set_p90", {})
             for j, dr in enumerate(draws):
                 print(f"    {kind} draw {dr}: " + " ".join(f"{sp[str(s)][j]:5.1f} " for s in sets))
-            print(f"    {kind} mean  : " + " ".join(
-                f"{np.mean(sp[str(s)]):5.1f}{'!' if min(sp[str(s)]) > BAD_DEG else ' '}" for s in sets))
+            print(f"    {kind} mean  : " + " ".join(marked(sp[str(s)]) for s in sets))
             if old:
-                print(f"    {kind} before: " + " ".join(
-                    f"{np.mean(old[str(s)]):5.1f}{'!' if min(old[str(s)]) > BAD_DEG else ' '}" if str(s) in old
-                    else "    - " for s in sets))
+                print(f"    {kind} before: " + " ".join(marked(old[str(s)]) if str(s) in old else "    - "
+                                                       for s in sets))
 
 
 def main() -> None:
@@ -221,13 +224,14 @@ def main() -> None:
     root = args.videos or tmp / "videos"
     t0 = time.perf_counter()
     for seed in args.seeds:
-        folder = root / f"seed{seed}" if len(args.seeds) > 1 else root
+        folder = set_folder(root, seed, args.seeds)
         make_videos(folder, args.recordings, args.seconds, seed)
         for kind in ("play", "push"):
             for video in sorted((folder / kind).rglob("GX01*.MP4")):
                 CAPTURES.append(capture(video, kind, seed, tmp))
-    print(f"playful from {Path(playful.__file__).parent}; captured {len(CAPTURES)} recordings ({sum(len(c.frames) for c in CAPTURES)} frames) in "
-          f"{time.perf_counter() - t0:.0f} s", flush=True)
+    frames = sum(len(c.frames) for c in CAPTURES)
+    print(f"playful from {Path(playful.__file__).parent}; captured {len(CAPTURES)} recordings ({frames} frames) "
+          f"in {time.perf_counter() - t0:.0f} s", flush=True)
     draws = list(range(args.draws))
     tasks = [(i, imu, dr) for imu in ([False, True] if args.imu else [False]) for dr in draws
              for i in range(len(CAPTURES))]
