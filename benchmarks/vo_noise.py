@@ -22,7 +22,10 @@ seed<N>/play and seed<N>/push with several ``--seeds``), is ingested once with
 recorded. ``VisualOdometry`` then runs on them again for every draw, with the
 ingest's pacing (``Tracker.wants``) and options: draw 0 gives the ingest's poses.
 The replays run in ``--workers`` processes. Figures are those of ``benchmarks/vo.py``
-(steps where the true camera moves more than 1 cm between kept frames).
+(steps where the true camera moves more than 1 cm between kept frames), and the bad
+steps are also counted by true step length: without IMU, on the seven default sets,
+36 % of play's and 20 % of push's 1-2 cm steps are bad, against 5 and 6 % of those
+over 8 cm (short steps have the least parallax, so small rotation errors turn them).
 """
 
 from __future__ import annotations
@@ -56,6 +59,7 @@ from playful.ingest.vo.odometry import VisualOdometry, VOOptions  # noqa: E402
 from vo import make_videos, pct, pool, run_ingest, set_folder  # noqa: E402 - benchmarks/vo.py, beside this script
 
 BAD_DEG = 10.0  # a step's direction error that counts as bad: the p90 target
+LENGTH_BANDS_M = (0.01, 0.02, 0.04, 0.08, np.inf)  # true step lengths the bad steps are counted in
 
 
 @dataclass
@@ -133,8 +137,12 @@ def figures(metrics: list[dict], sets: list[int]) -> dict:
     """Pooled figures of one kind's recordings at one draw (``metrics`` aligned with ``sets``)."""
     d, _, invalid = pool(metrics)
     over = [pct(m.get("dir_errors", np.zeros(0)), 90) > BAD_DEG for m in metrics]
+    lengths = np.concatenate([np.zeros(0)] + [m["step_lengths"] for m in metrics if "step_lengths" in m])
+    band = np.digitize(lengths, LENGTH_BANDS_M[1:-1])  # 0 .. len(LENGTH_BANDS_M) - 2
     return {"median": pct(d, 50), "p90": pct(d, 90), "bad": int((d > BAD_DEG).sum()), "steps": len(d),
             "invalid": 100 * invalid, "recordings_over": int(sum(over)),
+            "bad_by_length": [int((d[band == b] > BAD_DEG).sum()) for b in range(len(LENGTH_BANDS_M) - 1)],
+            "steps_by_length": [int((band == b).sum()) for b in range(len(LENGTH_BANDS_M) - 1)],
             "set_p90": {str(s): pct(pool([m for m, t in zip(metrics, sets) if t == s])[0], 90)
                         for s in sorted(set(sets))}}
 
@@ -159,6 +167,11 @@ def summarise(results: dict, draws: list[int]) -> dict:
 
 def spread(values: list[float]) -> str:
     return f"mean {np.mean(values):.1f} ({min(values):g}-{max(values):g})"
+
+
+def band_name(j: int) -> str:
+    lo, hi = (100 * v for v in LENGTH_BANDS_M[j:j + 2])
+    return f"{lo:g}-{hi:g} cm" if np.isfinite(hi) else f"over {lo:g} cm"
 
 
 def marked(p90s: list[float]) -> str:
@@ -192,6 +205,11 @@ def report(summary: dict, draws: list[int], sets: list[int], baseline: dict | No
                          "within the baseline's spread")
                 line += f"; baseline {spread(old['bad'])}: {where}"
             print(line)
+        print("  bad steps by the true step length, mean over the draws:")
+        for kind in ("play", "push"):
+            bad, steps = (np.mean(data[kind][key], axis=0) for key in ("bad_by_length", "steps_by_length"))
+            print(f"    {kind}: " + "; ".join(
+                f"{band_name(j)} {b:.1f}/{n:.0f} ({100 * b / max(n, 1):.1f} %)" for j, (b, n) in enumerate(zip(bad, steps))))
         print(f"  p90 of each set (sets {' '.join(map(str, sets))}) in every draw; "
               f"'!' where over {BAD_DEG:g} in all draws")
         for kind in ("play", "push"):

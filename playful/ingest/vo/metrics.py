@@ -13,7 +13,9 @@ estimate: both poses valid, in the same segment).
   median rotation-delta error per step (degrees).
 * ``invalid``: fraction of kept frames without a valid estimated pose.
 
-``dir_errors`` and ``scale_errors`` hold the per-step values, for pooling recordings.
+``dir_errors`` and ``scale_errors`` hold the per-step values, for pooling recordings,
+and ``step_lengths`` the true length of each of those steps (short steps have the
+least parallax, so their directions are the hardest: benchmarks/vo_noise.py bands them).
 """
 
 from __future__ import annotations
@@ -77,7 +79,7 @@ def pose_metrics(T_est: np.ndarray, valid_est: np.ndarray, T_true: np.ndarray, v
         ate = float(np.sqrt(np.mean(np.sum((aligned - T_true[both, :3, 3]) ** 2, axis=1))))
     rot_err = np.degrees(np.linalg.norm(r_est[step] - r_true[step], axis=1))
     return out | {
-        "dir_errors": err, "scale_errors": np.abs(s * ne / nt - 1),
+        "dir_errors": err, "scale_errors": np.abs(s * ne / nt - 1), "step_lengths": nt,
         "dir_median": float(np.median(err)), "dir_p90": float(np.percentile(err, 90)),
         "scale_median": float(np.median(np.abs(s * ne / nt - 1))),
         "ate": ate, "path_length": float(np.sum(np.linalg.norm(a_true[step], axis=1))),
