@@ -12,9 +12,15 @@ Why: without IMU, one synthetic set's figures move by several degrees with a cha
 that only alters which RANSAC samples are drawn (``benchmarks/vo.py``'s docstring
 has an example), so one set's p90 cannot tell a better VO from a luckier one. Each
 draw here (``VOOptions.seed``) is another, equally likely run of the same VO on the
-same frames. A change is worth keeping when it moves the pooled count of bad steps
-(direction error over 10 deg, among the moving steps of all recordings of a kind)
-by more than its spread over the draws, and makes no set worse in every draw.
+same frames: it reseeds the VO's own solvers and hands OpenCV's RANSAC and USAC
+(homography, essential matrix, PnP) the points in another order, so that they draw
+other samples too. A change is worth keeping when it moves the pooled count of bad
+steps (direction error over 10 deg, among the moving steps of all recordings of a
+kind) by more than its spread over the draws, and makes no set worse in every draw.
+Any change to the VO's input (another tracker setting, another point set) also
+changes OpenCV's samples, which is why the draws must reach them: reseeding only the
+VO's own solvers gave half the spread (no IMU, seven sets, six draws: play 93-103
+bad steps against 99-164 now), and changes looked better or worse than they were.
 
 How: each recording, made as ``benchmarks/vo.py`` makes them (under ``--videos``:
 seed<N>/play and seed<N>/push with several ``--seeds``), is ingested once with

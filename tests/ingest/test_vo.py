@@ -192,27 +192,30 @@ def test_blank_frames_are_invalid_and_vo_recovers(walk):
 
 
 def test_another_seed_draws_another_estimate_and_the_same_seed_the_same(walk):
-    """``VOOptions.seed`` (what benchmarks/vo_noise.py varies) reaches the solvers' RANSAC draws: the
-    same seed gives the same poses, another one poses that differ a little and are as often valid."""
+    """``VOOptions.seed`` (what benchmarks/vo_noise.py varies) reaches every RANSAC draw, the VO's own
+    and OpenCV's: the same seed gives the same poses, another one other poses, as accurate. (Their
+    coordinates need not be comparable: another draw may start a new map, as seed 1 does here.)"""
     import av
 
     cam = load_calibration(walk.with_suffix(".intrinsics.json"))
     with av.open(str(walk)) as container:
         frames = [(f.to_ndarray(format="gray"), float(f.time)) for f in container.decode(video=0)]
-    tracks = []
-    for seed in (0, 0, 1):
+    truth = read_trajectory(walk.with_suffix(".tum"), "tum")
+    tracks, figures = [], []
+    for seed in (0, 0, 1, 2):
         vo = VisualOdometry(cam, VOOptions(use_imu=False, seed=seed))
         for gray, t in frames:
             vo.add(gray, t)
-        tracks.append(vo.finish())
-    first, again, other = tracks
+        track = vo.finish()
+        true = poses_at(truth, times=track.times, source_indices=np.zeros(len(track.times), int))
+        tracks.append(track)
+        figures.append(pose_metrics(track.T_wc, track.valid, true.T_wc, true.valid, segment=track.segment))
+    first, again = tracks[:2]
     np.testing.assert_array_equal(first.T_wc, again.T_wc)
     np.testing.assert_array_equal(first.valid, again.valid)
-    assert first.valid.mean() > 0.9 and other.valid.mean() > 0.9
-    both = first.valid & other.valid
-    moved = np.linalg.norm(first.T_wc[both, :3, 3] - other.T_wc[both, :3, 3], axis=1)
-    path = np.linalg.norm(np.diff(first.T_wc[both, :3, 3], axis=0), axis=1).sum()
-    assert moved.max() > 0 and moved.max() < 0.05 * path
+    for track, m in zip(tracks[2:], figures[2:]):
+        assert not np.array_equal(track.T_wc, first.T_wc)
+        assert track.valid.mean() > 0.9 and m["dir_median"] <= 5.0 and m["dir_p90"] <= 10.0, m
 
 
 def test_no_feature_is_tracked_inside_the_grabber_mask():

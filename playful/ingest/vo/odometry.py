@@ -21,6 +21,8 @@ from playful.ingest.vo.refine import refine_segments
 from playful.ingest.vo.solvers import (
     bearing,
     centre_known_rotation,
+    draw_order,
+    in_order,
     pnp,
     project,
     translation_known_rotation,
@@ -61,9 +63,10 @@ class VOOptions:
     track_size: int = 240     # short side of the tracking image, pixels
     max_features: int | None = None  # tracked points; None: 120 with IMU rotations, 200 without
     use_imu: bool = True
-    seed: int = 0             # draws of the VO's own RANSAC solvers (OpenCV's RANSAC and USAC draw the same
-                              # whatever it is): another seed gives another, equally likely estimate, and
-                              # benchmarks/vo_noise.py judges a change against that spread
+    seed: int = 0             # RANSAC draws: the VO's own solvers' generators, and the order OpenCV's RANSAC
+                              # and USAC see the points in (their own draws ignore any seed): another seed
+                              # gives another, equally likely estimate; benchmarks/vo_noise.py judges a
+                              # change against that spread. Seed 0 keeps the draws of earlier releases
 
 
 @dataclass
@@ -328,7 +331,9 @@ class VisualOdometry:
             if raw < self.pause_px:  # no image motion at all
                 self._rotation_only(fr, np.eye(3), support)
                 return
-            H, hm = cv2.findHomography(x1, x2, cv2.RANSAC, self.ransac, maxIters=HOMOGRAPHY_ITERS)
+            order = draw_order(len(x1), self.opt.seed)  # only hm's count is used: no need to put it back
+            H, hm = cv2.findHomography(*((x1, x2) if order is None else (x1[order], x2[order])), cv2.RANSAC,
+                                       self.ransac, maxIters=HOMOGRAPHY_ITERS)
             if H is not None and hm is not None and hm.sum() >= MIN_INLIERS:
                 H = H if np.linalg.det(H) > 0 else -H  # a homography's scale has either sign
                 U, _, Vt = np.linalg.svd(H)
@@ -343,7 +348,7 @@ class VisualOdometry:
                 # near-degenerate: its rotation and direction are then noise, and so would the map be
                 self._wait(fr)
                 return
-            E, m = cv2.findEssentialMat(x1, x2, np.eye(3), method=cv2.RANSAC, prob=0.999, threshold=self.ransac)
+            E, m = self._essential(x1, x2, cv2.RANSAC)
             if E is None or E.shape != (3, 3):
                 self._wait(fr)
                 return
@@ -487,7 +492,7 @@ class VisualOdometry:
             R = fr.R_imu
             C, inl = centre_known_rotation(R, X, x, self.ransac, self.opt.seed)
         else:
-            R, C, inl = pnp(X, x, prev, self.ransac)
+            R, C, inl = pnp(X, x, prev, self.ransac, self.opt.seed)
             if C is not None:
                 R, C, inl = self._refine_rotation(fr, R, C, inl, X, x)
         if C is None or inl.sum() < self.min_landmarks or inl.mean() < MIN_INLIER_RATIO:
@@ -532,8 +537,7 @@ class VisualOdometry:
         if len(ia) < E_MIN_POINTS:
             return R, C, inl
         x1, x2 = ref.xn[ia], fr.xn[ib]
-        E, m = cv2.findEssentialMat(x1, x2, np.eye(3), method=cv2.USAC_ACCURATE, prob=0.999,
-                                    threshold=self.ransac)
+        E, m = self._essential(x1, x2, cv2.USAC_ACCURATE)
         if E is None or E.shape != (3, 3):
             return R, C, inl
         _, R21, _, _ = cv2.recoverPose(E, x1, x2, np.eye(3), mask=m.copy())
@@ -545,6 +549,14 @@ class VisualOdometry:
         if C_e is None or inl_e.sum() < 0.8 * inl.sum():
             return R, C, inl
         return R_e, C_e, inl_e
+
+    def _essential(self, x1: np.ndarray, x2: np.ndarray, method: int):
+        """cv2.findEssentialMat on normalised points, given in the seed's order (``draw_order``);
+        its inlier mask comes back in the caller's order."""
+        order = draw_order(len(x1), self.opt.seed)
+        E, m = cv2.findEssentialMat(*((x1, x2) if order is None else (x1[order], x2[order])), np.eye(3),
+                                    method=method, prob=0.999, threshold=self.ransac)
+        return E, in_order(m, order)
 
     def _lost_map(self, fr: _Frame, prev: _Frame | None, reason: str) -> None:
         """Too few landmarks: with IMU rotation and a valid previous frame, start a new map from

@@ -51,6 +51,18 @@ def _draws(n: int, seed: int) -> np.random.Generator:
     return np.random.default_rng(n if seed == 0 else [seed, n])
 
 
+def draw_order(n: int, seed: int) -> np.ndarray | None:
+    """The order to hand ``n`` points to OpenCV's RANSAC and USAC, whose draws no seed reaches (they
+    sample by index from a fixed state): None (as given) at seed 0, else a permutation, so that
+    another seed makes them draw other samples too."""
+    return None if seed == 0 else _draws(n, seed).permutation(n)
+
+
+def in_order(mask, order: np.ndarray | None):
+    """A per-point mask OpenCV returned for points given in ``order``, back in the caller's order."""
+    return mask if order is None or mask is None else mask[np.argsort(order)]
+
+
 def translation_known_rotation(x1, x2, R21, thr: float, seed: int = 0):
     """Unit t21 with t . ((R21 x1) x x2) = 0 by 2-point RANSAC + least squares; sign by cheirality."""
     a = np.cross(bearing(x1) @ R21.T, bearing(x2))
@@ -141,22 +153,25 @@ def centre_known_rotation(R_wc, X, x, thr: float, seed: int = 0):
     return R_wc @ c, inl
 
 
-def pnp(X, x, prev, thr: float):
-    """(R_wc, C, inlier mask) by cv2.solvePnPRansac (from ``prev``'s pose if valid) + LM refinement."""
+def pnp(X, x, prev, thr: float, seed: int = 0):
+    """(R_wc, C, inlier mask) by cv2.solvePnPRansac (from ``prev``'s pose if valid) + LM refinement;
+    ``seed``: the order RANSAC sees the points in (``draw_order``)."""
     guess = prev is not None and prev.valid
     rvec = tvec = None
     if guess:
         R_cw = prev.R.T
         rvec, _ = cv2.Rodrigues(R_cw)
         tvec = (-R_cw @ prev.C).reshape(3, 1)
-    ok, rvec, tvec, inl = cv2.solvePnPRansac(X.reshape(-1, 1, 3), x.reshape(-1, 1, 2), np.eye(3), None,
+    order = draw_order(len(X), seed)
+    Xo, xo = (X, x) if order is None else (X[order], x[order])
+    ok, rvec, tvec, inl = cv2.solvePnPRansac(Xo.reshape(-1, 1, 3), xo.reshape(-1, 1, 2), np.eye(3), None,
                                              rvec, tvec, useExtrinsicGuess=guess, iterationsCount=100,
                                              reprojectionError=thr, confidence=0.999,
                                              flags=cv2.SOLVEPNP_ITERATIVE)
     mask = np.zeros(len(X), bool)
     if not ok or inl is None or len(inl) < 4:
         return None, None, mask
-    mask[inl.ravel()] = True
+    mask[inl.ravel() if order is None else order[inl.ravel()]] = True
     rvec, tvec = cv2.solvePnPRefineLM(X[mask].reshape(-1, 1, 3), x[mask].reshape(-1, 1, 2), np.eye(3), None,
                                       rvec, tvec)
     R_cw, _ = cv2.Rodrigues(rvec)

@@ -5,8 +5,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from playful.geometry import rotvec_to_matrix
-from playful.ingest.vo.solvers import centre_known_rotation, translation_known_rotation
+from playful.geometry import matrix_to_rotvec, rotvec_to_matrix
+from playful.ingest.vo.solvers import centre_known_rotation, draw_order, in_order, pnp, translation_known_rotation
 
 PX = 1.0 / 160.0  # one pixel in normalised units at a 160 px focal length
 
@@ -57,3 +57,28 @@ def test_translation_direction_with_known_rotation(draws):
     angle = np.degrees(np.arccos(np.clip(t @ t21 / np.linalg.norm(t21), -1, 1)))
     assert angle < 1.0 and abs(np.linalg.norm(t) - 1) < 1e-9
     assert inliers[30:].mean() > 0.9
+
+
+def test_draw_order_keeps_seed_zero_and_puts_masks_back():
+    assert draw_order(50, 0) is None
+    order = draw_order(50, 3)
+    assert sorted(order) == list(range(50)) and not np.array_equal(order, np.arange(50))
+    np.testing.assert_array_equal(order, draw_order(50, 3))  # a seed is one order
+    assert not np.array_equal(order, draw_order(50, 4))
+    mask = np.arange(50) % 3 == 0
+    np.testing.assert_array_equal(in_order(mask[order], order), mask)  # what OpenCV saw, put back
+    np.testing.assert_array_equal(in_order(mask, None), mask)
+
+
+@pytest.mark.parametrize("seed", [0, 1, 5])
+def test_pnp_with_outliers_in_any_draw_order(seed):
+    rng = np.random.default_rng(11)
+    R, C = rotvec_to_matrix(np.array([0.05, -0.2, 0.02])), np.array([0.3, -0.1, 0.2])
+    X, x = landmarks_seen_from(R, C, 80, rng)
+    bad = rng.choice(80, 20, replace=False)
+    x[bad] += rng.uniform(20, 40, (20, 2)) * PX * rng.choice([-1, 1], (20, 2))
+    R_est, C_est, inliers = pnp(X, x, None, 1.5 * PX, seed=seed)
+    assert np.degrees(np.linalg.norm(matrix_to_rotvec(R_est.T @ R))) < 0.2
+    assert np.linalg.norm(C_est - C) < 0.02
+    # the mask is in the caller's order whatever order RANSAC saw: the outliers are the ones left out
+    assert not inliers[bad].any() and inliers.sum() >= 55
