@@ -23,6 +23,7 @@ from playful.ingest.vo.solvers import (
     centre_known_rotation,
     draw_order,
     in_order,
+    ordered,
     pnp,
     project,
     translation_known_rotation,
@@ -332,8 +333,7 @@ class VisualOdometry:
                 self._rotation_only(fr, np.eye(3), support)
                 return
             order = draw_order(len(x1), self.opt.seed)  # only hm's count is used: no need to put it back
-            H, hm = cv2.findHomography(*((x1, x2) if order is None else (x1[order], x2[order])), cv2.RANSAC,
-                                       self.ransac, maxIters=HOMOGRAPHY_ITERS)
+            H, hm = cv2.findHomography(*ordered(order, x1, x2), cv2.RANSAC, self.ransac, maxIters=HOMOGRAPHY_ITERS)
             if H is not None and hm is not None and hm.sum() >= MIN_INLIERS:
                 H = H if np.linalg.det(H) > 0 else -H  # a homography's scale has either sign
                 U, _, Vt = np.linalg.svd(H)
@@ -554,8 +554,8 @@ class VisualOdometry:
         """cv2.findEssentialMat on normalised points, given in the seed's order (``draw_order``);
         its inlier mask comes back in the caller's order."""
         order = draw_order(len(x1), self.opt.seed)
-        E, m = cv2.findEssentialMat(*((x1, x2) if order is None else (x1[order], x2[order])), np.eye(3),
-                                    method=method, prob=0.999, threshold=self.ransac)
+        E, m = cv2.findEssentialMat(*ordered(order, x1, x2), np.eye(3), method=method, prob=0.999,
+                                    threshold=self.ransac)
         return E, in_order(m, order)
 
     def _lost_map(self, fr: _Frame, prev: _Frame | None, reason: str) -> None:

@@ -58,6 +58,11 @@ def draw_order(n: int, seed: int) -> np.ndarray | None:
     return None if seed == 0 else _draws(n, seed).permutation(n)
 
 
+def ordered(order: np.ndarray | None, *arrays) -> tuple:
+    """The per-point ``arrays`` in ``order`` (``draw_order``), as given where it is None."""
+    return arrays if order is None else tuple(a[order] for a in arrays)
+
+
 def in_order(mask, order: np.ndarray | None):
     """A per-point mask OpenCV returned for points given in ``order``, back in the caller's order."""
     return mask if order is None or mask is None else mask[np.argsort(order)]
@@ -163,7 +168,7 @@ def pnp(X, x, prev, thr: float, seed: int = 0):
         rvec, _ = cv2.Rodrigues(R_cw)
         tvec = (-R_cw @ prev.C).reshape(3, 1)
     order = draw_order(len(X), seed)
-    Xo, xo = (X, x) if order is None else (X[order], x[order])
+    Xo, xo = ordered(order, X, x)
     ok, rvec, tvec, inl = cv2.solvePnPRansac(Xo.reshape(-1, 1, 3), xo.reshape(-1, 1, 2), np.eye(3), None,
                                              rvec, tvec, useExtrinsicGuess=guess, iterationsCount=100,
                                              reprojectionError=thr, confidence=0.999,
