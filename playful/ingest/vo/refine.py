@@ -9,7 +9,8 @@ segment is another point (the maps' coordinates agree only as well as the
 replacement's scale guess). Each frame observes its own map's landmarks, a map's
 first view also those of the map before, which links them. Only landmarks seen
 ``BA_MIN_VIEWS`` times and poses that see ``min_points`` of them take part; the
-others keep their poses.
+others keep their poses. Each window is adjusted twice: the second time without
+the observations the first left more than ``BA_GATE_PX`` off.
 """
 
 from __future__ import annotations
@@ -28,6 +29,7 @@ BA_MIN_VIEWS = 3       # observations of a landmark that enter the bundle adjust
 BA_WINDOW = 60         # poses per bundle adjustment (a segment is refined in overlapping windows)
 BA_OVERLAP = 15        # ... of which the first are held from the window before
 BA_HUBER_PX = 0.5      # px where the bundle adjustment's loss turns linear: about twice the KLT noise
+BA_GATE_PX = 1.5       # px: observations further than this from the adjusted poses leave for a second pass
 
 
 def refine_segments(frames: list, points: dict, map_first: dict, focal: float, min_points: int) -> None:
@@ -101,7 +103,16 @@ def _adjust(frames: list, points: dict, sel: list[int], frame_maps: list[tuple[i
     R = np.array([f.R for f in frs])
     C = np.array([f.C for f in frs])
     try:
-        R, C, X, _ = bundle_adjust(R, C, X, cam, pt, obs, free, focal, huber_px=BA_HUBER_PX)
+        R, C, X, err = bundle_adjust(R, C, X, cam, pt, obs, free, focal, huber_px=BA_HUBER_PX)
+        # Huber's linear tails still let a track that slides along an edge or switches to another
+        # corner pull every pose that sees it; a second pass without the observations that
+        # disagree with the adjusted poses (ORB-SLAM's local BA does the same) takes its pull away
+        keep = err < BA_GATE_PX
+        keep &= np.bincount(pt[keep], minlength=len(X))[pt] >= BA_MIN_VIEWS
+        free2 = free & (np.bincount(cam[keep], minlength=len(sel)) >= min_points)
+        if not keep.all() and free2.sum() >= 2:
+            R, C, X, _ = bundle_adjust(R, C, X, cam[keep], pt[keep], obs[keep], free2, focal,
+                                       huber_px=BA_HUBER_PX)
     except (ValueError, np.linalg.LinAlgError) as e:  # a degenerate problem: keep the poses
         log.debug("VO bundle adjustment at %.2f s failed: %s", frs[0].time, e)
         return

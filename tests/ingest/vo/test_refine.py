@@ -1,0 +1,112 @@
+"""refine_segments on constructed frames: noisy views of a known scene, perturbed poses, tracks that jump."""
+
+import numpy as np
+
+from playful.ingest.vo import refine
+from playful.ingest.vo.bundle import rotvec_to_matrix
+from playful.ingest.vo.odometry import _Frame
+from playful.ingest.vo.solvers import project
+
+FOCAL = 160.0
+
+
+def scene(jumps: float, seed: int, n: int = 30, visible: int = 40, life: int = 10):
+    """``n`` views 0.1 s apart from a camera walking 5 cm a frame and turning slowly; about
+    ``visible`` points in view, each followed for ``life`` frames; KLT-like noise (0.3 px), and
+    a share ``jumps`` of the observations 2-6 px off (a track that slid along an edge or
+    switched to another corner)."""
+    rng = np.random.default_rng(seed)
+    m = visible * (n // life + 1)
+    X = rng.uniform([-2.0, -1.5, 3.0], [2.0, 1.5, 7.0], (m, 3))
+    born = np.repeat(np.arange(0, n + life, life), visible)[:m] - rng.integers(0, life, m)
+    C = np.stack([np.linspace(0, 0.05 * (n - 1), n), 0.05 * np.sin(np.linspace(0, 3, n)),
+                  np.linspace(0, 0.3, n)], axis=1)
+    R = rotvec_to_matrix(np.stack([np.zeros(n), np.linspace(0, 0.15, n), np.linspace(0, 0.05, n)], axis=1))
+    frames = []
+    for i in range(n):
+        seen = np.flatnonzero((born <= i) & (i < born + life))
+        xn = project(R[i], C[i], X[seen])[0] + rng.normal(0, 0.3 / FOCAL, (len(seen), 2))
+        off = rng.random(len(seen)) < jumps
+        d = rng.normal(0, 1, (off.sum(), 2))
+        xn[off] += d / np.linalg.norm(d, axis=1, keepdims=True) * rng.uniform(2, 6, (off.sum(), 1)) / FOCAL
+        frames.append(_Frame(0.1 * i, seen.astype(np.int64), xn, None, valid=True, segment=0))
+    return frames, R, C, X
+
+
+def step_rotation_errors(frames, R) -> np.ndarray:
+    """Degrees between the estimated and the true rotation of each step."""
+    out = []
+    for i in range(len(frames) - 1):
+        d = (frames[i].R.T @ frames[i + 1].R).T @ (R[i].T @ R[i + 1])
+        out.append(np.degrees(np.arccos(np.clip((np.trace(d) - 1) / 2, -1, 1))))
+    return np.array(out)
+
+
+def refined(jumps: float, seed: int):
+    """(step rotation errors after refine_segments, before): poses perturbed by about 0.4 deg and
+    2 cm (the first view, the map's gauge, stays), points by 5 cm."""
+    frames, R, C, X = scene(jumps, seed)
+    rng = np.random.default_rng(seed + 100)
+    for i, f in enumerate(frames):
+        f.R = R[i] @ (rotvec_to_matrix(rng.normal(0, 0.004, (1, 3)))[0] if i else np.eye(3))
+        f.C = C[i] + (rng.normal(0, 0.02, 3) if i else 0)
+    points = {(1, j): X[j] + rng.normal(0, 0.05, 3) for j in range(len(X))}
+    before = step_rotation_errors(frames, R)
+    refine.refine_segments(frames, points, {1: frames[0]}, FOCAL, min_points=12)
+    return step_rotation_errors(frames, R), before
+
+
+def test_bundle_adjustment_brings_the_step_rotations_back():
+    after, before = refined(jumps=0.0, seed=0)
+    assert np.median(before) > 0.4
+    assert np.median(after) < 0.2 and after.max() < 0.4
+
+
+def test_second_pass_without_the_observations_that_jumped(monkeypatch):
+    """A fifth of the observations are 2-6 px off. Huber alone still lets them pull the poses;
+    the second pass without those more than BA_GATE_PX off leaves the steps closer to the truth.
+    Against the same two passes over every observation (so the gain is not just more iterations)."""
+    gated = [refined(0.2, seed)[0] for seed in range(4)]
+    adjust = refine.bundle_adjust
+
+    def twice(*args, **kw):
+        R, C, X, _ = adjust(*args, **kw)
+        return adjust(R, C, X, *args[3:], **kw)
+
+    monkeypatch.setattr(refine, "BA_GATE_PX", np.inf)
+    monkeypatch.setattr(refine, "bundle_adjust", twice)
+    both = [refined(0.2, seed)[0] for seed in range(4)]
+    # measured: medians 0.14-0.27 deg against 0.22-0.29, largest 0.42-0.50 against 0.54-1.28
+    assert all(g.max() < h.max() for g, h in zip(gated, both))
+    assert np.mean([np.median(g) for g in gated]) < 0.85 * np.mean([np.median(h) for h in both])
+
+
+def test_no_second_pass_when_every_observation_agrees(monkeypatch):
+    calls = []
+    adjust = refine.bundle_adjust
+
+    def counted(*args, **kw):
+        calls.append(len(args[5]))
+        return adjust(*args, **kw)
+
+    monkeypatch.setattr(refine, "BA_GATE_PX", 1e9)
+    monkeypatch.setattr(refine, "bundle_adjust", counted)
+    refined(0.2, seed=0)
+    assert len(calls) == 1
+    calls.clear()
+    monkeypatch.setattr(refine, "BA_GATE_PX", 1.5)
+    refined(0.2, seed=0)
+    assert len(calls) == 2 and calls[1] < 0.9 * calls[0]  # the second pass sees fewer observations
+
+
+def test_an_invalid_frame_and_the_gauge_stay_where_they_are():
+    frames, R, C, X = scene(0.2, seed=5)
+    for f, Ri, Ci in zip(frames, R, C):
+        f.R, f.C = Ri.copy(), Ci.copy()
+    frames[7].valid = False
+    frames[7].R, frames[7].C = np.eye(3), np.full(3, 9.0)
+    points = {(1, j): X[j].copy() for j in range(len(X))}
+    refine.refine_segments(frames, points, {1: frames[0]}, FOCAL, min_points=12)
+    np.testing.assert_array_equal(frames[7].C, np.full(3, 9.0))
+    np.testing.assert_array_equal(frames[0].C, C[0])
+    assert not np.array_equal(frames[8].C, C[8])  # the others moved (to fit the noise)
