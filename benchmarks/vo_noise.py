@@ -19,8 +19,9 @@ steps (direction error over 10 deg, among the moving steps of all recordings of 
 kind) by more than its spread over the draws, and makes no set worse in every draw.
 Any change to the VO's input (another tracker setting, another point set) also
 changes OpenCV's samples, which is why the draws must reach them: reseeding only the
-VO's own solvers gave a spread a sixth as wide (no IMU, seven sets, six draws: play 93-103
-bad steps against 100-164 now), and changes looked better or worse than they were.
+VO's own solvers gave a spread a sixth as wide (no IMU, seven sets, six draws, at db9a96a: play
+93-103 bad steps against 100-164 with the draws reaching OpenCV), and changes looked better or
+worse than they were.
 
 How: each recording, made as ``benchmarks/vo.py`` makes them (under ``--videos``:
 seed<N>/play and seed<N>/push with several ``--seeds``), is ingested once with
@@ -30,8 +31,10 @@ ingest's pacing (``Tracker.wants``) and options: draw 0 gives the ingest's poses
 The replays run in ``--workers`` processes. Figures are those of ``benchmarks/vo.py``
 (steps where the true camera moves more than 1 cm between kept frames), and the bad
 steps are also counted by true step length: without IMU, on the seven default sets,
-36 % of play's and 19 % of push's 1-2 cm steps are bad, against 7 and 4.5 % of those
+30 % of play's and 18 % of push's 1-2 cm steps are bad, against 6 and 2 % of those
 over 8 cm (short steps have the least parallax, so small rotation errors turn them).
+Measured at 0bfbf37 (six draws): play 80-145 bad steps (mean 104.5) of about 1030, push
+21-32 (25.5) of 468; pooled p90 7.1-18.0 and 6.1-7.5 deg.
 """
 
 from __future__ import annotations
