@@ -2,6 +2,7 @@
 
 import numpy as np
 
+from playful.geometry import matrix_to_rotvec
 from playful.ingest.vo import refine
 from playful.ingest.vo.bundle import rotvec_to_matrix
 from playful.ingest.vo.odometry import _Frame
@@ -35,11 +36,8 @@ def scene(jumps: float, seed: int, n: int = 30, visible: int = 40, life: int = 1
 
 def step_rotation_errors(frames, R) -> np.ndarray:
     """Degrees between the estimated and the true rotation of each step."""
-    out = []
-    for i in range(len(frames) - 1):
-        d = (frames[i].R.T @ frames[i + 1].R).T @ (R[i].T @ R[i + 1])
-        out.append(np.degrees(np.arccos(np.clip((np.trace(d) - 1) / 2, -1, 1))))
-    return np.array(out)
+    d = [(a.R.T @ b.R).T @ (Ra.T @ Rb) for a, b, Ra, Rb in zip(frames, frames[1:], R, R[1:])]
+    return np.degrees(np.linalg.norm(matrix_to_rotvec(np.array(d)), axis=1))
 
 
 def refined(jumps: float, seed: int):
