@@ -83,13 +83,16 @@ from their predicted positions, or many were lost), and always without IMU
    rotation placed (a fresh first view at the next frame would be a zero step into
    it); its other waiting frames stay invalid unless a rotation explained their
    motion. Nothing here raises for bad video.
-7. **Refinement** (no IMU; ``refine``, ``bundle``): at :meth:`VisualOdometry.finish` the whole
-   recording is known, so every segment's poses and landmarks (those seen at least
-   ``BA_MIN_VIEWS`` times) are refined together by bundle adjustment (robust
-   reprojection error, Levenberg-Marquardt with the points eliminated), in
-   overlapping windows of ``BA_WINDOW`` poses, each holding the first
+7. **Refinement** (no IMU; ``refine``, ``bundle``): every segment's poses and landmarks
+   (those seen at least ``BA_MIN_VIEWS`` times) are refined together by bundle
+   adjustment (robust reprojection error, Levenberg-Marquardt with the points
+   eliminated), in overlapping windows of ``BA_WINDOW`` poses, each holding the first
    ``BA_OVERLAP`` where the window before left them (pose and scale carry on; the
-   cost stays linear in the recording's length). Vision-only
+   cost stays linear in the recording's length). A window is taken as soon as
+   tracking can no longer change its frames (``VisualOdometry._frozen``) and adjusted
+   on a thread of its own while tracking goes on; frames behind that let their
+   tracks go (with IMU, as soon as they freeze): memory grows by the poses alone,
+   under 1 kB a tracked frame. Vision-only
    rotations are the weak part of the per-frame solvers (a 0.1 deg error turns a
    2 cm step at 1 m into a 5 deg direction error); the joint solution shares every
    frame's evidence. With IMU rotations the per-frame solution already meets the
@@ -100,7 +103,7 @@ baseline), so actions are normalised per recording (``run-max``, a robust
 maximum). ``quality`` is the PnP (or two-view) inlier ratio of each frame.
 
 Modules: ``tracker`` (KLT feature tracks), ``odometry`` (the state machine),
-``solvers`` (triangulation, RANSAC solvers), ``refine`` (the offline refinement),
+``solvers`` (triangulation, RANSAC solvers), ``refine`` (the windowed refinement),
 ``bundle`` (bundle adjustment), ``imu`` (rotations from the gpmd track), ``feeder``
 (frames from the decoder, on a thread), ``mask`` (the ``--mask`` option),
 ``metrics`` (accuracy against ground truth, for benchmarks and tests).

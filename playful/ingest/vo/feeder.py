@@ -99,7 +99,11 @@ class VOFeeder:
                     self._error = err
 
     def close(self) -> None:
-        """Stop the thread once it has taken every queued frame (idempotent)."""
+        """Stop the threads (this one once it has taken every queued frame, and the VO's; idempotent)."""
+        self._join()
+        self.vo.close()
+
+    def _join(self) -> None:
         if self._thread is not None:
             self._queue.put(None)
             self._thread.join()
@@ -124,7 +128,7 @@ class VOFeeder:
         return np.ascontiguousarray(np.rot90(gray, k)) if k else gray
 
     def poses(self, times: np.ndarray) -> FramePoses:
-        self.close()
+        self._join()
         if self._error is not None:
             raise self._error
         T, valid, quality, segment = self.vo.finish().at(times)

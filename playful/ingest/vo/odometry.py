@@ -17,7 +17,7 @@ import cv2
 import numpy as np
 
 from playful.ingest.vo.mask import DEFAULT_MASK
-from playful.ingest.vo.refine import refine_segments
+from playful.ingest.vo.refine import Refinement
 from playful.ingest.vo.solvers import (
     bearing,
     centre_known_rotation,
@@ -105,7 +105,7 @@ class VOTrack:
         return T, valid, quality, segment
 
 
-@dataclass
+@dataclass(slots=True)  # one per tracked frame, for the whole recording
 class _Frame:
     time: float
     ids: np.ndarray
@@ -118,6 +118,7 @@ class _Frame:
     segment: int = 0
     R_rel: np.ndarray | None = None  # a waiting frame's rotation from the map's first view (no IMU)
     par: tuple | None = None         # (first view, compensated parallax to it, px) of a waiting frame
+    index: int = -1                  # position in VisualOdometry.frames
 
 
 @dataclass
@@ -156,8 +157,13 @@ class VisualOdometry:
         self.maps = 0
         self.speeds: list[float] = []  # |dC| / dt of valid steps of the current segment
         self.last_speed = 1.0
-        self.points: dict[tuple[int, int], np.ndarray] = {}  # (map, track id) -> latest landmark
+        self.points: dict[tuple[int, int], np.ndarray] = {}  # (map, track id) -> latest landmark (no IMU:
+                                                              # the refinement's, which prunes it)
         self.map_first: dict[int, _Frame] = {}  # map -> its first view
+        self.refinement = None if self.imu is not None else Refinement(
+            self.frames, self.points, self.map_first, self.f, MIN_INLIERS)
+        self._frozen_to = 0  # frames before this index no longer change (_frozen)
+        self._released = 0   # ... and before this one have let their tracks go
 
     # ---- public ------------------------------------------------------------------
 
@@ -173,18 +179,19 @@ class VisualOdometry:
                 R_imu = self.R0_imu_inv @ R
         last = self.frames[-1].R_imu if self.frames else None
         ids, pts = self.tracker.track(gray, None if R_imu is None or last is None else R_imu.T @ last, kept)
-        fr = _Frame(float(time), ids, self.cam.normalise(pts), R_imu, segment=self.segment)
+        fr = _Frame(float(time), ids, self.cam.normalise(pts), R_imu, segment=self.segment, index=len(self.frames))
         self.frames.append(fr)
         try:
             self._step(fr)
         except cv2.error as err:  # a degenerate configuration inside OpenCV: treat as a failure
             log.debug("VO frame at %.3f s: %s", time, err)
             self._fail(fr)
+        self._settle()
 
     def finish(self) -> VOTrack:
         self._expire_pending(force=True)
-        if self.imu is None:
-            refine_segments(self.frames, self.points, self.map_first, self.f, MIN_INLIERS)
+        if self.refinement is not None:
+            self.refinement.finish()
         n = len(self.frames)
         T = np.tile(np.eye(4), (n, 1, 1))
         valid = np.zeros(n, bool)
@@ -198,6 +205,36 @@ class VisualOdometry:
         log.info("VO: %d of %d tracked frames valid, %d segments%s", int(valid.sum()), n, self.segment + 1,
                  " (IMU rotation)" if self.imu is not None else "")
         return track
+
+    def close(self) -> None:
+        """End the refinement's thread, if any (:meth:`finish` does; idempotent)."""
+        if self.refinement is not None:
+            self.refinement.close()
+
+    def _frozen(self) -> int:
+        """Frames before this index can no longer change, and the state machine reads only their
+        ``valid`` and ``segment`` again. It changes or reads the poses and tracks of the first view
+        and the waiting frames of an initialisation, the last keyframe, the latest valid frame, and
+        up to ``RELOCALISE_FRAMES`` frames before a new map's first view (which is one of those or
+        a later frame)."""
+        n = len(self.frames)
+        bound = min([n] + [f.index for f in (self.init_frame, self.kf) if f is not None])
+        j = n - 1
+        while j >= self._frozen_to and not self.frames[j].valid:
+            j -= 1
+        return max(self._frozen_to, min(bound, j) - RELOCALISE_FRAMES - 1)
+
+    def _settle(self) -> None:
+        """Hand the frozen frames to the refinement (no IMU), and let their tracks go once nothing
+        needs them: memory then grows by the poses alone (under 1 kB a tracked frame, against 4-6 kB
+        with every frame's tracks; benchmarks/vo.py's 640x480 recordings)."""
+        frozen = self._frozen_to = self._frozen()
+        if self.refinement is not None:
+            self.refinement.advance(frozen)
+            frozen = self.refinement.released
+        for f in self.frames[self._released:frozen]:
+            f.ids = f.xn = f.R_imu = None
+        self._released = max(self._released, frozen)
 
     # ---- state machine -----------------------------------------------------------
 
@@ -389,8 +426,7 @@ class VisualOdometry:
                 C2 = C1 + (C2 - C1) * f
                 fr.C = C2
         for j in np.flatnonzero(good):
-            self.landmarks[int(ids[j])] = X[j]
-            self.points[(self.maps, int(ids[j]))] = X[j]
+            self._landmark(int(ids[j]), X[j])
         for j, i in enumerate(ia):
             self.anchors[int(k.ids[i])] = _Anchor(k.xn[i], R1, C1, 0.0)
         for j in np.flatnonzero(good):
@@ -447,9 +483,8 @@ class VisualOdometry:
         o = C0 - first.C
         for f in [r for r, _ in run] + [k, self.kf] + [p for p in pending if p.valid]:
             f.C = f.C + o
-        for t in self.landmarks:
-            self.landmarks[t] = self.landmarks[t] + o
-            self.points[(self.maps, t)] = self.landmarks[t]
+        for t in list(self.landmarks):
+            self._landmark(t, self.landmarks[t] + o)
         for a in self.anchors.values():
             a.C = a.C + o
         self.map_first[self.maps] = first  # the bundle adjustment links the maps there
@@ -618,6 +653,12 @@ class VisualOdometry:
 
     # ---- mapping -----------------------------------------------------------------
 
+    def _landmark(self, track: int, X: np.ndarray) -> None:
+        """A landmark of the current map, for tracking and (no IMU) for the refinement."""
+        self.landmarks[track] = X
+        if self.refinement is not None:
+            self.points[(self.maps, track)] = X.copy()  # not a view: it would hold the whole triangulation
+
     def _anchor_new(self, fr: _Frame) -> None:
         for j, i in enumerate(fr.ids):
             if int(i) not in self.anchors:
@@ -643,8 +684,7 @@ class VisualOdometry:
             for n, j in enumerate(js):
                 a = anc[n]
                 if ok[n] and ang[n] > a.angle:
-                    self.landmarks[int(fr.ids[j])] = X[n]
-                    self.points[(self.maps, int(fr.ids[j]))] = X[n]
+                    self._landmark(int(fr.ids[j]), X[n])
                     a.angle = float(ang[n])
         self._anchor_new(fr)
         self.kf = fr

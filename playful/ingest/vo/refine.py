@@ -1,8 +1,21 @@
-"""Offline refinement of a VO track without IMU: bundle adjustment of every segment, in overlapping windows.
+"""Refinement of a VO track without IMU: bundle adjustment of every segment, in overlapping windows.
 
-At ``VisualOdometry.finish`` the whole recording is known, so every segment's poses
-and landmarks are refined together (``bundle``), and rotations and depths share
-the evidence of all frames that see a point instead of one frame's PnP.
+Every segment's poses and landmarks are refined together (``bundle``), so that
+rotations and depths share the evidence of all frames that see a point instead
+of one frame's PnP. :class:`Refinement` takes each window of ``BA_WINDOW`` poses
+as soon as its frames are frozen (nothing the state machine does can change them
+any more: ``VisualOdometry._frozen``), while the recording is still being tracked,
+and adjusts it on a thread of its own; the last window of a segment waits for the
+segment's end. So the adjustment no longer waits for the decoder to finish, and
+frames let their tracks go once their window has taken its observations
+(memory grows by the poses alone, whatever the recording's length).
+
+A window starts from the landmarks as tracking had triangulated them when it was
+taken, or as the window before left them (the same points seen by the poses both
+hold): a landmark tracking triangulates again afterwards does not change it.
+Windows are adjusted one at a time, in order, from what is taken in the tracking
+thread at a fixed point of the recording, so the result does not depend on the
+threads' timing.
 
 Landmarks are keyed by map: a track triangulated again by a later map of the
 segment is another point (the maps' coordinates agree only as well as the
@@ -16,6 +29,8 @@ the observations the first left more than ``BA_GATE_PX`` off.
 from __future__ import annotations
 
 import logging
+from concurrent.futures import Future, ThreadPoolExecutor
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -23,7 +38,7 @@ from playful.ingest.vo.bundle import bundle_adjust
 
 log = logging.getLogger("playful.ingest.vo")
 
-__all__ = ["refine_segments"]
+__all__ = ["Refinement", "refine_segments"]
 
 BA_MIN_VIEWS = 3       # observations of a landmark that enter the bundle adjustment
 BA_WINDOW = 60         # poses per bundle adjustment (a segment is refined in overlapping windows)
@@ -33,75 +48,198 @@ BA_GATE_PX = 1.5       # px: observations further than this from the adjusted po
 
 
 def refine_segments(frames: list, points: dict, map_first: dict, focal: float, min_points: int) -> None:
-    """Refine in place the poses (``R``, ``C``) of the valid ``frames`` and the landmarks ``points``
-    (``(map, track id) -> (3,)``); ``map_first`` gives each map's first view."""
-    from threadpoolctl import threadpool_limits
-
-    # one BLAS thread: the products are small, and more threads spin between them (replaying the
-    # benchmark's 18 recordings: the same wall time, 20 % less CPU for the whole VO)
-    with threadpool_limits(1, user_api="blas"):
-        _refine_segments(frames, points, map_first, focal, min_points)
+    """Refine in place the poses (``R``, ``C``) of the valid ``frames`` of a finished track, starting
+    from the landmarks ``points`` (``(map, track id) -> (3,)``, left as they are); ``map_first``
+    gives each map's first view."""
+    Refinement(frames, dict(points), map_first, focal, min_points, threaded=False).finish()  # it prunes them
 
 
-def _refine_segments(frames: list, points: dict, map_first: dict, focal: float, min_points: int) -> None:
-    first = {id(k): m for m, k in map_first.items()}
-    current = -1
-    frame_maps: list[tuple[int, ...]] = []
-    for f in frames:
-        if id(f) in first:
-            new = first[id(f)]
-            frame_maps.append((current, new) if current >= 0 else (new,))
-            current = new
-        else:
-            frame_maps.append((current,))
-    for seg in sorted({f.segment for f in frames if f.valid}):
-        sel = [i for i, f in enumerate(frames) if f.valid and f.segment == seg and f.R is not None]
+@dataclass
+class Window:
+    """One bundle adjustment's problem, as taken from the track (plain arrays: the frames may let
+    their tracks go once it is taken)."""
+
+    frames: list          # the window's frames (their R, C are read when it is adjusted)
+    cam: np.ndarray       # (k,) observing frame (position in ``frames``)
+    pt: np.ndarray        # (k,) observed landmark (position in ``keys``)
+    obs: np.ndarray       # (k, 2) normalised observations
+    keys: list            # (map, track id) of each landmark
+    X: np.ndarray         # (m, 3) the landmarks as tracking had them
+    held: int             # the first ``held`` poses stay (the window before adjusted them)
+
+
+class Refinement:
+    """Windowed bundle adjustment of a track that is still growing (see the module docstring).
+
+    The state machine calls :meth:`advance` after each frame with how far its frames are
+    frozen, and :meth:`finish` at the end. ``threaded``: windows are adjusted on a worker
+    thread, in order; otherwise as soon as they are taken.
+    """
+
+    def __init__(self, frames: list, points: dict, map_first: dict, focal: float, min_points: int,
+                 threaded: bool = True):
+        self.frames, self.points, self.map_first = frames, points, map_first
+        self.focal, self.min_points = focal, min_points
+        self.taken = 0                # frames before this index are taken (their windows, if any, too)
+        self._maps: list[tuple[int, ...]] = []  # the maps each frame of the open segment observes
+        self._map = -1                # the map of the latest taken frame
+        self._segment: int | None = None
+        self._sel: list = []          # valid frames of the open segment
+        self._where: list[int] = []   # ... their indices in ``frames``
+        self._start = 0               # the next window's first position in _sel
+        self._ran_to = 0              # end (in _sel) of the segment's last window
+        self._held = 0                # poses the next window holds: none in a segment's first
+        self._refined: dict = {}      # landmarks as the last window left them (those its held poses see)
+        self._pool = ThreadPoolExecutor(1, thread_name_prefix="playful-ba") if threaded else None
+        self._running: list[Future] = []
+
+    def advance(self, frozen: int) -> None:
+        """Take the frames before index ``frozen`` (nothing will change them again) and every window
+        they complete; frames before :attr:`released` no longer need their tracks."""
+        first = {id(k): m for m, k in self.map_first.items()}
+        for i in range(self.taken, frozen):
+            f = self.frames[i]
+            new = first.get(id(f))
+            maps = ((self._map, new) if self._map >= 0 else (new,)) if new is not None else (self._map,)
+            self._map = maps[-1]
+            if f.valid and f.R is not None:
+                if f.segment != self._segment:  # a segment's frames come in a row: this one is complete
+                    self._close_segment()
+                    self._segment, self._start, self._ran_to, self._held = f.segment, 0, 0, 0
+                    self._sel, self._where, self._maps = [], [], []
+                self._sel.append(f)
+                self._where.append(i)
+                self._maps.append(maps)
+                if len(self._sel) == 1:
+                    self._forget()
+            if len(self._sel) - self._start >= BA_WINDOW:
+                self._take()
+                self._start += BA_WINDOW - BA_OVERLAP
+                self._forget()
+        self.taken = max(self.taken, frozen)
+        done = [fut for fut in self._running if fut.done()]
+        for fut in done:
+            fut.result()  # a window that failed raises here, in the tracking thread
+        self._running = [fut for fut in self._running if fut not in done]
+
+    @property
+    def released(self) -> int:
+        """Frames before this index are taken, and no window still to be taken needs their tracks."""
+        if self._start < len(self._sel):
+            return min(self.taken, self._where[self._start])
+        return self.taken
+
+    def finish(self) -> None:
+        """Adjust the remaining windows (the track is complete) and wait for every window."""
+        self.advance(len(self.frames))
+        self._close_segment()
+        self._segment, self._sel, self._where, self._maps = None, [], [], []
+        self.close()
+
+    def close(self) -> None:
+        """Wait for the windows taken so far and end the worker thread (idempotent); a window that
+        failed raises here."""
+        if self._pool is not None:
+            self._pool.shutdown(wait=True)
+            self._pool = None
+        running, self._running = self._running, []
+        for fut in running:
+            fut.result()
+
+    def _forget(self) -> None:
+        """Drop what no later window needs: the frames before the next window's first, and the
+        landmarks of tracks that ended before it (a track is followed without gaps, and ids grow
+        with time, so an id up to that frame's largest that it does not see has ended). Also at a
+        segment's first frame: short segments may never fill a window."""
+        del self._sel[:self._start], self._where[:self._start], self._maps[:self._start]
+        self._ran_to -= self._start
+        self._start = 0
+        ids = self._sel[0].ids
+        if len(ids):
+            last, alive = int(ids.max()), set(ids.tolist())
+            for k in [k for k in self.points if k[1] <= last and k[1] not in alive]:
+                del self.points[k]
+
+    def _close_segment(self) -> None:
+        """The open segment's last windows, as the loop over a finished segment runs them."""
+        while len(self._sel) - self._start >= 3 and self._ran_to < len(self._sel):
+            self._take()
+            if self._start + BA_WINDOW >= len(self._sel):
+                break
+            self._start += BA_WINDOW - BA_OVERLAP
+
+    def _take(self) -> None:
         # windows of BA_WINDOW poses, each holding the last BA_OVERLAP of the one before (their
         # pose and scale carry on): the cost stays linear in the recording's length
-        start = 0
-        while len(sel) - start >= 3:
-            win = sel[start:start + BA_WINDOW]
-            _adjust(frames, points, win, frame_maps, focal, min_points, held=0 if start == 0 else BA_OVERLAP)
-            if start + BA_WINDOW >= len(sel):
-                break
-            start += BA_WINDOW - BA_OVERLAP
+        stop = self._start + BA_WINDOW
+        self._ran_to = stop
+        window = self._window(self._sel[self._start:stop], self._maps[self._start:stop], self._held)
+        self._held = BA_OVERLAP
+        if window is None:
+            return
+        if self._pool is None:
+            self._adjust(window)
+        else:
+            self._running.append(self._pool.submit(self._adjust, window))
+
+    def _window(self, frames: list, maps: list, held: int) -> Window | None:
+        """The observations of the landmarks seen ``BA_MIN_VIEWS`` times in ``frames``; None when
+        there are too few to adjust."""
+        cam, pt, obs, pid = [], [], [], {}
+        for c, (f, fmaps) in enumerate(zip(frames, maps)):
+            for m in fmaps:
+                for j, t in enumerate(f.ids):
+                    key = (m, int(t))
+                    if key in self.points:
+                        cam.append(c)
+                        pt.append(pid.setdefault(key, len(pid)))
+                        obs.append(f.xn[j])
+        if len(obs) < 3 * self.min_points:
+            return None
+        cam, pt, obs = np.array(cam), np.array(pt), np.array(obs)
+        # points seen once or twice constrain little; poses seeing few points stay as they are
+        keep = np.bincount(pt, minlength=len(pid))[pt] >= BA_MIN_VIEWS
+        cam, pt, obs = cam[keep], pt[keep], obs[keep]
+        if len(obs) < 3 * self.min_points:
+            return None
+        keys = list(pid)
+        used, pt = np.unique(pt, return_inverse=True)
+        keys = [keys[u] for u in used]
+        return Window(list(frames), cam, pt, obs, keys, np.array([self.points[k] for k in keys]), held)
+
+    def _adjust(self, w: Window) -> None:
+        from threadpoolctl import threadpool_limits
+
+        # one BLAS thread: the products are small, and more threads spin between them (replaying the
+        # benchmark's 18 recordings: the same wall time, 20 % less CPU for the whole VO)
+        with threadpool_limits(1, user_api="blas"):
+            X = np.array([self._refined.get(k, x) for k, x in zip(w.keys, w.X)])
+            out = adjust_window(w, X, self.focal, self.min_points)
+        if out is None:  # the landmarks stay as the window before left them
+            return
+        R, C, X = out
+        for f, Ri, Ci in zip(w.frames, R, C):
+            f.R, f.C = Ri, Ci
+        # the next window holds the last BA_OVERLAP poses: a landmark it shares with this one is
+        # seen by them (a track is followed without gaps), so only those are kept
+        seen = set(np.unique(w.pt[w.cam >= len(w.frames) - BA_OVERLAP]).tolist())
+        self._refined = {w.keys[u]: X[u] for u in seen}
 
 
-def _adjust(frames: list, points: dict, sel: list[int], frame_maps: list[tuple[int, ...]], focal: float,
-            min_points: int, held: int) -> None:
-    """Bundle adjustment of the frames ``sel`` (indices), the first ``held`` of them fixed (at
-    least the first that sees enough landmarks), and the landmarks they see."""
-    cam, pt, obs, pid = [], [], [], {}
-    for c, i in enumerate(sel):
-        f = frames[i]
-        for m in frame_maps[i]:
-            for j, t in enumerate(f.ids):
-                key = (m, int(t))
-                if key in points:
-                    cam.append(c)
-                    pt.append(pid.setdefault(key, len(pid)))
-                    obs.append(f.xn[j])
-    if len(obs) < 3 * min_points:
-        return
-    cam, pt, obs = np.array(cam), np.array(pt), np.array(obs)
-    # points seen once or twice constrain little; poses seeing few points stay as they are
-    keep = np.bincount(pt, minlength=len(pid))[pt] >= BA_MIN_VIEWS
-    cam, pt, obs = cam[keep], pt[keep], obs[keep]
-    if len(obs) < 3 * min_points:
-        return
-    keys = list(pid)
-    used, pt = np.unique(pt, return_inverse=True)
-    X = np.array([points[keys[u]] for u in used])
-    sees = np.bincount(cam, minlength=len(sel)) >= min_points
+def adjust_window(w: Window, X: np.ndarray, focal: float, min_points: int):
+    """(R, C, X) of the window ``w`` adjusted from landmarks ``X``, its first ``w.held`` poses fixed
+    (at least the first that sees enough landmarks); None where nothing could be adjusted."""
+    cam, pt, obs = w.cam, w.pt, w.obs
+    n = len(w.frames)
+    sees = np.bincount(cam, minlength=n) >= min_points
     free = sees.copy()
-    free[:held] = False
+    free[:w.held] = False
     if free.sum() < 2:
-        return
-    if not sees[:held].any():
+        return None
+    if not sees[:w.held].any():
         free[np.argmax(free)] = False  # the gauge: the first pose the points hold stays
-    frs = [frames[i] for i in sel]
-    R = np.array([f.R for f in frs])
-    C = np.array([f.C for f in frs])
+    R = np.array([f.R for f in w.frames])
+    C = np.array([f.C for f in w.frames])
     try:
         R, C, X, err = bundle_adjust(R, C, X, cam, pt, obs, free, focal, huber_px=BA_HUBER_PX)
         # Huber's linear tails still let a track that slides along an edge or switches to another
@@ -109,16 +247,13 @@ def _adjust(frames: list, points: dict, sel: list[int], frame_maps: list[tuple[i
         # disagree with the adjusted poses (ORB-SLAM's local BA does the same) takes its pull away
         keep = err < BA_GATE_PX
         keep &= np.bincount(pt[keep], minlength=len(X))[pt] >= BA_MIN_VIEWS
-        free2 = free & (np.bincount(cam[keep], minlength=len(sel)) >= min_points)
+        free2 = free & (np.bincount(cam[keep], minlength=n) >= min_points)
         if not keep.all() and free2.sum() >= 2:
             R, C, X, _ = bundle_adjust(R, C, X, cam[keep], pt[keep], obs[keep], free2, focal,
                                        huber_px=BA_HUBER_PX)
     except (ValueError, np.linalg.LinAlgError) as e:  # a degenerate problem: keep the poses
-        log.debug("VO bundle adjustment at %.2f s failed: %s", frs[0].time, e)
-        return
+        log.debug("VO bundle adjustment at %.2f s failed: %s", w.frames[0].time, e)
+        return None
     if not (np.isfinite(R).all() and np.isfinite(C).all() and np.isfinite(X).all()):
-        return
-    for i, f in enumerate(frs):
-        f.R, f.C = R[i], C[i]
-    for u, x in zip(used, X):
-        points[keys[u]] = x
+        return None
+    return R, C, X

@@ -21,7 +21,8 @@ def video(tmp_path_factory):
 
 
 def vo_threads() -> list[threading.Thread]:
-    return [t for t in threading.enumerate() if t.name == "playful-vo"]
+    """The feeder's thread and the refinement's (``playful-ba_0``)."""
+    return [t for t in threading.enumerate() if t.name == "playful-vo" or t.name.startswith("playful-ba")]
 
 
 def ingest_poses(video, out, monkeypatch, threaded: bool, imu: bool) -> dict:
@@ -69,6 +70,9 @@ class _FailingVO:
             raise ValueError("VO frame (48, 64) does not match the camera 240x320")
         self.seen.append(time)
 
+    def close(self):
+        self.closed = True
+
 
 def test_an_error_on_the_vo_thread_reaches_the_decoder_and_the_thread_ends():
     frame = av.VideoFrame.from_ndarray(np.zeros((48, 64, 3), np.uint8), format="rgb24").reformat(format="yuv420p")
@@ -79,16 +83,18 @@ def test_an_error_on_the_vo_thread_reaches_the_decoder_and_the_thread_ends():
             feeder(frame, i / 10, True)
         feeder.poses(np.arange(50) / 10)
     feeder.close()
-    assert vo.seen == [0.0, 0.1] and not vo_threads()
+    assert vo.seen == [0.0, 0.1] and vo.closed and not vo_threads()
 
 
-def test_a_recording_that_fails_mid_decode_leaves_no_vo_thread(video, tmp_path, monkeypatch):
+@pytest.mark.parametrize("imu", [True, False])
+def test_a_recording_that_fails_mid_decode_leaves_no_vo_thread(video, tmp_path, monkeypatch, imu):
     def broken(*args, **kwargs):
         yield from ()
         raise RuntimeError("decoder fell over")
 
     monkeypatch.setattr("playful.ingest.pipeline.kept_frames", broken)
-    summary = ingest(IngestConfig(videos=video, out=tmp_path / "c", fps=5, size=64, poses="vo", workers=1))
+    summary = ingest(IngestConfig(videos=video, out=tmp_path / "c", fps=5, size=64, poses="vo", workers=1,
+                                  vo_imu=imu))
     (row,) = summary.rows
     assert row["status"] == "error" and "decoder fell over" in row["error"]
     assert not vo_threads()

@@ -1,5 +1,7 @@
 """refine_segments on constructed frames: noisy views of a known scene, perturbed poses, tracks that jump."""
 
+import dataclasses
+
 import numpy as np
 
 from playful.geometry import matrix_to_rotvec
@@ -108,3 +110,68 @@ def test_an_invalid_frame_and_the_gauge_stay_where_they_are():
     np.testing.assert_array_equal(frames[7].C, np.full(3, 9.0))
     np.testing.assert_array_equal(frames[0].C, C[0])
     assert not np.array_equal(frames[8].C, C[8])  # the others moved (to fit the noise)
+
+
+def perturbed(n: int, seed: int):
+    """A ``scene`` of ``n`` views (a fifth of the observations off) with perturbed poses and points."""
+    frames, R, C, X = scene(0.2, seed, n=n)
+    rng = np.random.default_rng(seed + 100)
+    for i, f in enumerate(frames):
+        f.R = R[i] @ (rotvec_to_matrix(rng.normal(0, 0.004, (1, 3)))[0] if i else np.eye(3))
+        f.C = C[i] + (rng.normal(0, 0.02, 3) if i else 0)
+        f.index = i
+    points = {(1, j): X[j] + rng.normal(0, 0.05, 3) for j in range(len(X))}
+    return frames, points
+
+
+def streamed(frames, points, threaded: bool, changed=None):
+    """Frames frozen one at a time, as tracking freezes them; ``changed(refinement)`` after each."""
+    refinement = refine.Refinement(frames, points, {1: frames[0]}, FOCAL, min_points=12, threaded=threaded)
+    taken = []
+    for i in range(1, len(frames) + 1):
+        refinement.advance(i)
+        taken.append(refinement.released)
+        if changed is not None:
+            changed(refinement)
+    refinement.finish()
+    return taken
+
+
+def poses(frames):
+    return np.array([f.R for f in frames]), np.array([f.C for f in frames])
+
+
+def test_windows_taken_while_tracking_give_the_poses_of_the_finished_track():
+    """150 views: windows 0-59, 45-104 and 90-149. Each taken as its last frame freezes and adjusted
+    on the worker thread, they give the poses adjusting the finished track gives, to the bit (the
+    landmarks do not change meanwhile), and the frames before the next window's first let their
+    tracks go as soon as a window is taken."""
+    frames, points = perturbed(150, seed=3)
+    whole = [dataclasses.replace(f) for f in frames]
+    refine.refine_segments(whole, dict(points), {1: whole[0]}, FOCAL, min_points=12)
+    released = streamed(frames, points, threaded=True)
+    R, C = poses(frames)
+    np.testing.assert_array_equal(R, poses(whole)[0])
+    np.testing.assert_array_equal(C, poses(whole)[1])
+    assert max(released[:59]) == 0 and released[59] == 45  # frames 0-59 frozen: the first window
+    assert max(released[:104]) == 45 and released[104] == 90 and released[-1] == 135
+
+
+def test_a_landmark_triangulated_again_after_its_window_was_taken_does_not_change_it():
+    """Once a window is taken, tracking may triangulate its landmarks again (a wider baseline): the
+    window's poses are those of the landmarks it took, whatever the worker's timing."""
+    frames, points = perturbed(150, seed=4)
+    same = [dataclasses.replace(f) for f in frames]
+    streamed(same, dict(points), threaded=False)
+
+    def moved(refinement):
+        if refinement.released >= 45 and not done:  # the first window is taken: half the landmarks move
+            done.append(True)
+            for k in list(points)[:len(points) // 2]:
+                points[k] = points[k] + 0.5
+
+    done = []
+
+    streamed(frames, points, threaded=True, changed=moved)
+    np.testing.assert_array_equal(poses(frames[:60])[1], poses(same[:60])[1])
+    assert not np.array_equal(poses(frames[60:])[1], poses(same[60:])[1])  # the later windows took them

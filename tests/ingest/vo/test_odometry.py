@@ -1,0 +1,151 @@
+"""The VO state machine over a whole recording: what it freezes stays frozen, tracks are let go, and the
+refinement on its thread gives what it gives inline."""
+
+from __future__ import annotations
+
+from functools import partialmethod
+
+import av
+import numpy as np
+import pytest
+
+from playful.ingest.calibration import load_calibration
+from playful.ingest.frame_telemetry import recording_telemetry
+from playful.ingest.vo import (
+    VisualOdometry,
+    VOOptions,
+    imu_rotation_source,
+    odometry,
+    refine,
+)
+from tests.ingest.helpers import play_video
+
+
+@pytest.fixture(scope="module")
+def long_walk(tmp_path_factory):
+    """A 20 s play recording (320x240, 10 fps: 200 frames; windows of the refinement at 0, 45, 90 and
+    135) with a white wall for 1 s (frames 90-99: a failure and a new segment) and a camera that stands
+    still for 4 s (frame 150 again until 189: no keyframe meanwhile, the last one falls far behind)."""
+    video = play_video(tmp_path_factory.mktemp("vo_long"), seconds=20, seed=4, env="office")
+    with av.open(str(video)) as container:
+        frames = [(f.to_ndarray(format="gray"), float(f.time)) for f in container.decode(video=0)]
+    for i in range(90, 100):
+        frames[i] = (np.full_like(frames[i][0], 250), frames[i][1])
+    for i in range(151, 190):
+        frames[i] = (frames[150][0], frames[i][1])
+    cam = load_calibration(video.with_suffix(".intrinsics.json"))
+    return cam, frames, imu_rotation_source(recording_telemetry([video], [0.0]))
+
+
+def run(long_walk, imu: bool, each=None) -> VisualOdometry:
+    cam, frames, rotation = long_walk
+    vo = VisualOdometry(cam, VOOptions(use_imu=imu), rotation if imu else None)
+    for gray, t in frames:
+        vo.add(gray, t)
+        if each is not None:
+            each(vo)
+    return vo
+
+
+def frozen_states(long_walk, imu: bool, scramble: bool) -> tuple[dict, VisualOdometry]:
+    """Each frame's (R, C, valid, segment) when it froze; ``scramble``: its pose then made absurd."""
+    seen: dict[int, tuple] = {}
+
+    def record(vo):
+        frozen = vo._frozen()
+        for f in vo.frames[len(seen):frozen]:
+            seen[f.index] = (None if f.R is None else f.R.copy(), None if f.C is None else f.C.copy(),
+                             f.valid, f.segment)
+            if scramble and f.R is not None:
+                f.R, f.C = f.R[::-1].copy(), f.C + 1000.0
+        vo._frozen_to = frozen
+
+    vo = run(long_walk, imu, record)
+    vo.finish()
+    return seen, vo
+
+
+@pytest.mark.parametrize("imu", [True, False])
+def test_frozen_frames_are_never_changed_nor_read_again(long_walk, imu, monkeypatch):
+    """What the refinement's thread (and the release of tracks) rely on: once a frame is below
+    ``_frozen``, tracking neither changes its pose, validity or segment again, nor reads its pose:
+    poses made absurd as they freeze stay so, and every later frame gets the pose it gets without
+    that. Failures, a new segment and a long still stretch included. (The refinement, which does
+    change frozen poses, is held back here.)"""
+    monkeypatch.setattr(refine.Refinement, "_take", lambda self: None)
+    monkeypatch.setattr(odometry.VisualOdometry, "_settle", lambda self: None)  # keep every track
+    plain, _ = frozen_states(long_walk, imu, scramble=False)
+    scrambled, vo = frozen_states(long_walk, imu, scramble=True)
+    assert len(plain) > 150 and len({f.segment for f in vo.frames}) >= 2  # frozen as it went; a failure
+    assert plain.keys() == scrambled.keys()
+    for i, (R, C, valid, segment) in plain.items():
+        f, (R2, C2, _, _) = vo.frames[i], scrambled[i]
+        assert (f.valid, f.segment) == (valid, segment) == scrambled[i][2:], i
+        if R is None:
+            assert R2 is None and f.R is None, i
+            continue
+        np.testing.assert_array_equal(R2, R, err_msg=str(i))  # its pose when it froze: as without scrambling
+        np.testing.assert_array_equal(C2, C, err_msg=str(i))
+        np.testing.assert_array_equal(f.R, R[::-1], err_msg=str(i))  # and nothing changed it since
+        np.testing.assert_array_equal(f.C, C + 1000.0, err_msg=str(i))
+
+
+@pytest.mark.parametrize("imu", [True, False])
+def test_tracks_are_let_go_as_the_recording_goes(long_walk, imu):
+    """Memory stays bounded: frames behind the tracking (and, without IMU, behind the refinement's next
+    window) drop their tracks; the poses are still there."""
+    held = []
+    vo = run(long_walk, imu, lambda vo: held.append(sum(f.ids is not None for f in vo.frames)))
+    track = vo.finish()
+    limit = odometry.RELOCALISE_FRAMES + 20 + (0 if imu else refine.BA_WINDOW)
+    assert max(held) <= limit and held[-1] < 0.5 * len(vo.frames), (max(held), limit)
+    assert track.valid[:85].mean() > 0.9 and track.valid[110:].mean() > 0.9
+
+
+def test_the_refinement_thread_gives_the_poses_it_gives_inline(long_walk, monkeypatch):
+    """Without IMU, windows are adjusted on a worker thread while tracking goes on: the poses are
+    those of adjusting each window as it is taken, to the bit, whatever the thread's timing."""
+    tracks, original = [], refine.Refinement.__init__
+    for threaded in (True, False):
+        monkeypatch.setattr(refine.Refinement, "__init__", partialmethod(original, threaded=threaded))
+        tracks.append(run(long_walk, imu=False).finish())
+    np.testing.assert_array_equal(tracks[0].T_wc, tracks[1].T_wc)
+    np.testing.assert_array_equal(tracks[0].valid, tracks[1].valid)
+
+
+def test_the_last_keyframe_and_a_first_view_are_never_frozen():
+    """Tracking reads their poses for as long as they stay what they are, however far behind: the
+    frozen frames end ``RELOCALISE_FRAMES`` before the earliest of them and of the latest valid frame."""
+    from playful.ingest.calibration import approximate_camera
+
+    vo = VisualOdometry(approximate_camera(320, 240), VOOptions(use_imu=False))
+    for i in range(200):
+        vo.frames.append(odometry._Frame(0.1 * i, np.zeros(0, np.int64), np.zeros((0, 2)), None, valid=True,
+                                         index=i))
+    margin = odometry.RELOCALISE_FRAMES + 1
+    assert vo._frozen() == 199 - margin
+    vo.kf = vo.frames[120]
+    assert vo._frozen() == 120 - margin
+    vo.init_frame = vo.frames[100]
+    assert vo._frozen() == 100 - margin
+    vo.kf = vo.init_frame = None
+    for f in vo.frames[150:]:
+        f.valid = False  # a failure: the latest valid frame (149) is where a new map may start
+    assert vo._frozen() == 149 - margin
+    vo._frozen_to = 140
+    assert vo._frozen() == 140  # it never goes back
+    vo.close()
+
+
+def test_a_track_given_up_before_its_end_leaves_no_thread(long_walk):
+    """A recording that fails mid-decode closes its VO without finishing it: the refinement's worker,
+    which has taken windows by then, ends with it."""
+    import threading
+
+    cam, frames, _ = long_walk
+    vo = VisualOdometry(cam, VOOptions(use_imu=False))
+    for gray, t in frames[:150]:
+        vo.add(gray, t)
+    assert vo.refinement.released >= 45  # windows were taken, so the worker ran
+    vo.close()
+    assert not [t for t in threading.enumerate() if t.name.startswith("playful-ba")]
