@@ -80,15 +80,17 @@ def bundle_adjust(R: np.ndarray, C: np.ndarray, X: np.ndarray, cam: np.ndarray, 
     def blocks(p):
         """Per-observation Jacobians: (k, 2, 6) of the pose (w, C), (k, 2, 3) of the point."""
         Rk, Y, z = camera_points(p)
-        P = np.zeros((k, 2, 3))  # d projection / d Y, in pixels
-        P[:, 0, 0] = P[:, 1, 1] = f / z
-        P[:, 0, 2] = -f * Y[:, 0] / z ** 2
-        P[:, 1, 2] = -f * Y[:, 1] / z ** 2
-        Yx = np.zeros((k, 3, 3))  # dY/dw = [Y]x for R_wc exp([w])
-        Yx[:, 0, 1], Yx[:, 0, 2], Yx[:, 1, 0] = -Y[:, 2], Y[:, 1], Y[:, 2]
-        Yx[:, 1, 2], Yx[:, 2, 0], Yx[:, 2, 1] = -Y[:, 0], -Y[:, 1], Y[:, 0]
-        PR = P @ np.transpose(Rk, (0, 2, 1))
-        return np.concatenate([P @ Yx, -PR], axis=2), PR
+        # d projection / d Y (pixels) is [[a, 0, b0], [0, a, b1]]: written out, not as (k, 2, 3) products
+        a, b = (f / z)[:, None], -f * Y[:, :2] / (z ** 2)[:, None]
+        J = np.empty((k, 2, 6))
+        # d/dw of R_wc exp([w]): dY/dw = [Y]x, whose rows are (0, -Y2, Y1), (Y2, 0, -Y0), (-Y1, Y0, 0)
+        J[:, 0, 0], J[:, 0, 1], J[:, 0, 2] = -b[:, 0] * Y[:, 1], a[:, 0] * -Y[:, 2] + b[:, 0] * Y[:, 0], a[:, 0] * Y[:, 1]
+        J[:, 1, 0], J[:, 1, 1], J[:, 1, 2] = a[:, 0] * Y[:, 2] - b[:, 1] * Y[:, 1], b[:, 1] * Y[:, 0], -a[:, 0] * Y[:, 0]
+        PR = np.empty((k, 2, 3))  # d/dX = P R_cw, so d/dC = -P R_cw
+        PR[:, 0] = a * Rk[:, :, 0] + b[:, :1] * Rk[:, :, 2]
+        PR[:, 1] = a * Rk[:, :, 1] + b[:, 1:] * Rk[:, :, 2]
+        J[:, :, 3:] = -PR
+        return J, PR
 
     def cost(r):  # Huber, on each observation's pixel error
         e = np.linalg.norm(r.reshape(k, 2), axis=1)
@@ -104,6 +106,10 @@ def bundle_adjust(R: np.ndarray, C: np.ndarray, X: np.ndarray, cam: np.ndarray, 
     # sums of per-observation blocks by point and by free pose, as sparse products (np.add.at is slower)
     to_point = csr_matrix((np.ones(k), (pt, np.arange(k))), shape=(m, k))
     to_pose = csr_matrix((np.ones(len(ho)), (cs[ho], np.arange(len(ho)))), shape=(nf, len(ho)))
+    # where each observation's (6, 3) pose-point block lands in the dense (6 nf, 3 m) coupling
+    at = ((6 * cs[ho][:, None, None] + np.arange(6)[None, :, None]) * (3 * m)
+          + 3 * pt[ho][:, None, None] + np.arange(3)[None, None, :]).ravel()
+    bi = (6 * np.arange(nf)[:, None, None] + np.arange(6)[None, :, None]).repeat(6, axis=2)
     for _ in range(iterations):
         A, B = blocks(p)
         A = A[ho]
@@ -117,19 +123,16 @@ def bundle_adjust(R: np.ndarray, C: np.ndarray, X: np.ndarray, cam: np.ndarray, 
         U = (to_pose @ (At @ (wt[ho] * A)).reshape(len(ho), 36)).reshape(nf, 6, 6)
         gp = to_pose @ (At @ (wt[ho] * rk[ho]))[..., 0]
         Wk = At @ (wt[ho] * B[ho])  # (h, 6, 3) pose-point coupling of each observation
-        rows = (6 * cs[ho][:, None, None] + np.arange(6)[None, :, None]).repeat(3, axis=2)
-        cols = (3 * pt[ho][:, None, None] + np.arange(3)[None, None, :]).repeat(6, axis=1)
         Wd = np.zeros((6 * nf, 3 * m))
-        Wd[rows.ravel(), cols.ravel()] = Wk.ravel()
+        Wd.reshape(-1)[at] = Wk.ravel()
         dU = np.einsum("nii->ni", U)
         dV = np.einsum("mii->mi", V)
-        bi = (6 * np.arange(nf)[:, None, None] + np.arange(6)[None, :, None]).repeat(6, axis=2)
         improved = False
         for _ in range(6):
             Vi = np.linalg.inv(V + (lam * np.maximum(dV, 1e-9))[:, :, None] * np.eye(3) + 1e-9 * np.eye(3))
             WVi = np.zeros((6 * nf, 3 * m))
-            WVi[rows.ravel(), cols.ravel()] = (Wk @ Vi[pt[ho]]).ravel()
-            S = -(WVi @ Wd.T)
+            WVi.reshape(-1)[at] = (Wk @ Vi[pt[ho]]).ravel()
+            S = -(WVi @ Wd.T)  # (dsyrk on W chol(V^-1) was no faster, nor a Cholesky solve below)
             S[bi, np.transpose(bi, (0, 2, 1))] += U + (lam * np.maximum(dU, 1e-9))[:, :, None] * np.eye(6) \
                 + 1e-9 * np.eye(6)
             rhs = -gp.ravel() + WVi @ gl.ravel()
