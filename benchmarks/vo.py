@@ -26,6 +26,10 @@ recording and pooled over each kind (steps of all recordings together):
   thread of its own, so wall time gains where a core is free; CPU time does not), here and on
   ``--speed-files`` (default: benchmarks/ingest.py's cached 1080p30 H.264 video).
 
+Last, VO's memory as a recording goes on: what it holds per tracked frame (the poses; tracks
+only while a frame may still change or wait for the refinement's window) against one frame's
+tracks, which keeping them all would add.
+
 Targets (issue 4): median <= 3 deg with IMU, <= 5 without; p90 <= 10; < 5 % invalid;
 scale median <= 0.2. Then, on the real files ``../shared/fixtures/gopro/max-heromode.mp4``
 and ``karma.mp4`` (no translation truth), VO rotation deltas without IMU against
@@ -203,6 +207,46 @@ def speed(files: list[Path], tmp: Path) -> None:
               f"CPU {c_vo / c_none:.2f}x)")
 
 
+def memory(video: Path, repeats: int = 4) -> None:
+    """What VO holds per tracked frame as a recording goes on (tracemalloc, after the refinement's
+    windows finish), against the tracks of one frame, which keeping every frame's would add. The
+    synthetic recording is fed ``repeats`` times in a row (a longer recording; each jump back is a
+    failure and a new segment)."""
+    import tracemalloc
+
+    import av
+
+    from playful.ingest.calibration import load_calibration
+    from playful.ingest.frame_telemetry import recording_telemetry
+    from playful.ingest.vo import VisualOdometry, VOOptions, imu_rotation_source
+
+    cam = load_calibration(video.with_suffix(".intrinsics.json"))
+    with av.open(str(video)) as container:
+        once = [(f.to_ndarray(format="gray"), float(f.time)) for f in container.decode(video=0)]
+    length = once[-1][1] + 0.1
+    frames = [(g, t + r * length) for r in range(repeats) for g, t in once]
+    rotation = imu_rotation_source(recording_telemetry([video], [0.0]))
+    print(f"\nmemory ({video.name} {repeats} times over, {len(frames)} tracked frames)")
+    for imu in (True, False):
+        vo = VisualOdometry(cam, VOOptions(use_imu=imu), (lambda t: rotation(t % length)) if imu else None)
+        held, tracks = {}, []
+        tracemalloc.start()
+        for i, (gray, t) in enumerate(frames):
+            vo.add(gray, t)
+            tracks.append(vo.frames[-1].ids.nbytes + vo.frames[-1].xn.nbytes if vo.frames[-1].ids is not None else 0)
+            if i >= len(frames) // 4 and i % 25 == 0:
+                for fut in getattr(vo.refinement, "_running", []):
+                    fut.result()  # the worker's windows in flight are not what stays
+                held[i] = tracemalloc.get_traced_memory()[0]
+        tracemalloc.stop()
+        vo.finish()
+        grow = float(np.polyfit(list(held), list(held.values()), 1)[0])  # the trend; maps and landmarks come and go
+        kept = grow + np.median(tracks)
+        print(f"  VO {'with' if imu else 'without'} IMU: grows by {grow / 1e3:.2f} kB per tracked frame "
+              f"({grow * 15 * 3600 / 1e6:.0f} MB an hour at 15 fps); keeping every frame's tracks: "
+              f"{kept / 1e3:.2f} kB ({kept / max(grow, 1):.1f}x)")
+
+
 def pooled_table(results: dict, times: dict, label: str) -> None:
     print(f"\npooled over {label} (targets: median <= 3 deg IMU / 5 no IMU, p90 <= 10, invalid < 5 %, scale <= 0.2)")
     for (kind, use_imu), ms in results.items():
@@ -268,6 +312,7 @@ def main() -> None:
     for name, about in REAL_FILES.items():
         real_file(tmp, FIXTURES / name, about)
     speed(args.speed_files, tmp)
+    memory(sorted((set_folder(root, args.seeds[0], args.seeds) / "play").rglob("GX01*.MP4"))[0])
     shutil.rmtree(tmp, ignore_errors=True)
 
 
