@@ -219,9 +219,13 @@ class VisualOdometry:
         a later frame)."""
         n = len(self.frames)
         bound = min([n] + [f.index for f in (self.init_frame, self.kf) if f is not None])
-        j = n - 1
-        while j >= self._frozen_to and not self.frames[j].valid:
+        # the latest valid frame, looked for among the last few only (a long failure would make this
+        # scan, at every frame, quadratic in its length): nothing more freezes until frames are valid again
+        j, stop = n - 1, max(self._frozen_to, n - 1 - 4 * RELOCALISE_FRAMES)
+        while j >= stop and not self.frames[j].valid:
             j -= 1
+        if j < stop:
+            return self._frozen_to
         return max(self._frozen_to, min(bound, j) - RELOCALISE_FRAMES - 1)
 
     def _settle(self) -> None:

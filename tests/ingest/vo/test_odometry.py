@@ -134,6 +134,9 @@ def test_the_last_keyframe_and_a_first_view_are_never_frozen():
     assert vo._frozen() == 149 - margin
     vo._frozen_to = 140
     assert vo._frozen() == 140  # it never goes back
+    for i in range(200, 400):  # a long failure: nothing more freezes (and each call stays short)
+        vo.frames.append(odometry._Frame(0.1 * i, np.zeros(0, np.int64), np.zeros((0, 2)), None, index=i))
+    assert vo._frozen() == 140
     vo.close()
 
 
