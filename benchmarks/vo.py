@@ -61,12 +61,12 @@ REAL_FILES = {"max-heromode.mp4": "GoPro MAX in HERO mode, 848x480 H.264 29.97 f
               "karma.mp4": "HERO5 Black on the Karma drone, 854x480 H.264 29.97 fps, GYRO only"}
 
 
-def make_videos(root: Path, recordings: int, seconds: float, seed: int) -> None:
+def make_videos(root: Path, recordings: int, seconds: float, seed: int, fps: float = 10.0) -> None:
     from playful.synth import SynthConfig, synth
 
     for kind in ("play", "push"):
         if not (root / kind).is_dir():
-            synth(SynthConfig(out=root / kind, kind=kind, recordings=recordings, seconds=seconds, fps=10,
+            synth(SynthConfig(out=root / kind, kind=kind, recordings=recordings, seconds=seconds, fps=fps,
                               size=(640, 480), workers=1, seed=seed))
 
 
@@ -207,11 +207,12 @@ def speed(files: list[Path], tmp: Path) -> None:
               f"CPU {c_vo / c_none:.2f}x)")
 
 
-def memory(video: Path, repeats: int = 4) -> None:
+def memory(video: Path, frames_at_least: int = 800) -> None:
     """What VO holds per tracked frame as a recording goes on (tracemalloc, after the refinement's
     windows finish), against the tracks of one frame, which keeping every frame's would add. The
-    synthetic recording is fed ``repeats`` times in a row (a longer recording; each jump back is a
-    failure and a new segment)."""
+    synthetic recording is fed again and again for ``frames_at_least`` frames (a longer recording;
+    each jump back is a failure and a new segment): what stays for a frame shows only once it is
+    well behind the tracking."""
     import tracemalloc
 
     import av
@@ -224,6 +225,7 @@ def memory(video: Path, repeats: int = 4) -> None:
     with av.open(str(video)) as container:
         once = [(f.to_ndarray(format="gray"), float(f.time)) for f in container.decode(video=0)]
     length = once[-1][1] + 0.1
+    repeats = -(-frames_at_least // len(once))
     frames = [(g, t + r * length) for r in range(repeats) for g, t in once]
     rotation = imu_rotation_source(recording_telemetry([video], [0.0]))
     print(f"\nmemory ({video.name} {repeats} times over, {len(frames)} tracked frames)")
@@ -283,6 +285,8 @@ def main() -> None:
     ap.add_argument("--seconds", type=float, default=20.0)
     ap.add_argument("--seeds", type=int, nargs="+", default=[1],
                     help="synth seeds: one set of recordings each (several: in seed<N>/ under --videos)")
+    ap.add_argument("--video-fps", type=float, default=10.0,
+                    help="frame rate of the synthetic recordings made (a camera's 30: VO then tracks a subset)")
     ap.add_argument("--speed-files", type=Path, nargs="*",
                     default=[Path(tempfile.gettempdir()) / "playful-bench" / "h264-1080p-180f.mp4"])
     args = ap.parse_args()
@@ -292,7 +296,7 @@ def main() -> None:
     per_seed: dict = {}  # (kind, imu) -> [(p90, invalid %) per seed]
     for seed in args.seeds:
         folder = set_folder(root, seed, args.seeds)
-        make_videos(folder, args.recordings, args.seconds, seed)
+        make_videos(folder, args.recordings, args.seconds, seed, args.video_fps)
         if len(args.seeds) > 1:
             print(f"\n== seed {seed} ({folder})")
         results, times = synthetic_set(folder, tmp)

@@ -35,6 +35,12 @@ steps are also counted by true step length: without IMU, on the seven default se
 over 8 cm (short steps have the least parallax, so small rotation errors turn them).
 Measured at 0bfbf37 (six draws): play 80-145 bad steps (mean 104.5) of about 1030, push
 21-32 (25.5) of 468; pooled p90 7.1-18.0 and 6.1-7.5 deg.
+
+The default sets are 10 fps video, which the VO tracks frame by frame. A camera's 30 fps
+(``--video-fps 30``, the same seeds: other recordings) makes the VO track a subset, at
+``--vo-fps``: at 10 (the ingest's default without IMU) play 77-109 bad steps (mean 88.8) of
+about 1040, pooled p90 7.4-10.8 deg, push 22-35 (26.3), p90 6.4-8.7; at 15, play 108-124
+(114.5), p90 10.3-13.9, push 37-53 (47.2), p90 8.1-11.6 (six draws, measured at 98ac71b).
 """
 
 from __future__ import annotations
@@ -62,7 +68,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 import playful  # noqa: E402
 from playful.ingest.poses import poses_at  # noqa: E402
 from playful.ingest.trajectories import read_trajectory  # noqa: E402
-from playful.ingest.vo.feeder import VOFeeder  # noqa: E402
+from playful.ingest.vo.feeder import VO_FPS_NO_IMU, VOFeeder  # noqa: E402
 from playful.ingest.vo.metrics import pose_metrics  # noqa: E402
 from playful.ingest.vo.odometry import VisualOdometry, VOOptions  # noqa: E402
 from vo import make_videos, pct, pool, run_ingest, set_folder  # noqa: E402 - benchmarks/vo.py, beside this script
@@ -104,10 +110,10 @@ def recording_vo_input(into: list):
         VOFeeder._add = original
 
 
-def capture(video: Path, kind: str, set_seed: int, tmp: Path) -> Capture:
+def capture(video: Path, kind: str, set_seed: int, tmp: Path, vo_fps: float = VO_FPS_NO_IMU) -> Capture:
     fed: list = []
     with recording_vo_input(fed):
-        _, frames, _, _ = run_ingest(video, tmp / "capture", poses="vo", vo_imu=True)
+        _, frames, _, _ = run_ingest(video, tmp / "capture", poses="vo", vo_imu=True, vo_fps=vo_fps)
     if not fed:
         raise SystemExit(f"{video}: the ingest offered the VO no frames")
     truth = poses_at(read_trajectory(video.with_suffix(".tum"), "tum"), times=np.array(frames["time"]),
@@ -242,6 +248,11 @@ def main() -> None:
     ap.add_argument("--seconds", type=float, default=20.0, help="length of each recording, where a set is made")
     ap.add_argument("--draws", type=int, default=6, help="RANSAC draws (VOOptions.seed 0, 1, ...)")
     ap.add_argument("--imu", action="store_true", help="also replay with IMU rotations")
+    ap.add_argument("--video-fps", type=float, default=10.0,
+                    help="frame rate of the synthetic recordings made (a camera's 30: VO then tracks a subset)")
+    ap.add_argument("--vo-fps", type=float, default=VO_FPS_NO_IMU,
+                    help="the VO's highest tracking rate (the ingest's --vo-fps; default: its rate without IMU, "
+                         "which the IMU replays then also use)")
     ap.add_argument("--workers", type=int, default=os.cpu_count() or 1)
     ap.add_argument("--json", type=Path, help="write the figures here (a baseline for --baseline)")
     ap.add_argument("--baseline", type=Path, help="figures written before by --json: compare against them")
@@ -252,10 +263,10 @@ def main() -> None:
     t0 = time.perf_counter()
     for seed in args.seeds:
         folder = set_folder(root, seed, args.seeds)
-        make_videos(folder, args.recordings, args.seconds, seed)
+        make_videos(folder, args.recordings, args.seconds, seed, args.video_fps)
         for kind in ("play", "push"):
             for video in sorted((folder / kind).rglob("GX01*.MP4")):
-                CAPTURES.append(capture(video, kind, seed, tmp))
+                CAPTURES.append(capture(video, kind, seed, tmp, args.vo_fps))
     frames = sum(len(c.frames) for c in CAPTURES)
     print(f"playful from {Path(playful.__file__).parent}; captured {len(CAPTURES)} recordings ({frames} frames) "
           f"in {time.perf_counter() - t0:.0f} s", flush=True)

@@ -40,7 +40,7 @@ class IngestConfig:
     decode_threads: int = 0  # per worker; 0: cores / workers
     calib: Path | None = None  # camera calibration JSON for VO (OpenCV or gyroflow); see calibration.py
     mask: tuple[float, float, float, float] | str | None = DEFAULT_MASK  # VO grabber mask x0,y0,x1,y1; None: off
-    vo_fps: float = 15.0  # highest VO tracking rate (capped by the source's); see Tracker.wants
+    vo_fps: float | None = None  # highest VO tracking rate (capped by the source's); None: the feeder's default
     vo_size: int = 240  # short side of the VO tracking image, pixels
     vo_imu: bool = True  # VO takes rotations from CORI/GYRO when the video has them
 
@@ -70,7 +70,7 @@ class IngestConfig:
             object.__setattr__(self, "calib", Path(self.calib))
             if not self.calib.is_file():
                 raise ValueError(f"--calib {self.calib}: no such file")
-        if not (0 < self.vo_fps <= 240):
+        if self.vo_fps is not None and not (0 < self.vo_fps <= 240):
             raise ValueError(f"--vo-fps must be in (0, 240] frames per second, got {self.vo_fps}")
         if not (64 <= self.vo_size <= 2160):
             raise ValueError(f"--vo-size must be 64..2160 pixels (short side), got {self.vo_size}")
@@ -85,7 +85,8 @@ class IngestConfig:
         settings = self.catalog_settings() | {"poses": self.poses, "env": env, "task": task}
         if self.poses in ("vo", "auto"):
             settings["vo"] = {"calib": None if self.calib is None else str(self.calib),
-                              "mask": None if self.mask is None else list(self.mask), "fps": float(self.vo_fps),
+                              "mask": None if self.mask is None else list(self.mask),
+                              "fps": None if self.vo_fps is None else float(self.vo_fps),
                               "size": self.vo_size, "imu": self.vo_imu}
         return settings
 

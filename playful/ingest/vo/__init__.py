@@ -1,10 +1,10 @@
 """Monocular visual odometry on decoded frames (OpenCV only), optionally aided by the GoPro IMU.
 
 Pipeline, per tracked frame (grayscale, at ``VOOptions.track_size`` on the short side).
-Every kept frame is tracked; the frames between kept ones (up to ``--vo-fps``) only
-where following points from one kept frame to the next was hard (KLT moved them far
-from their predicted positions, or many were lost), and always without IMU
-(``Tracker.wants``):
+Every kept frame is tracked; the frames between kept ones (up to ``--vo-fps``: 15 a
+second with IMU, 10 without) only where following points from one kept frame to the
+next was hard (KLT moved them far from their predicted positions, or many were lost),
+and always without IMU (``Tracker.wants``):
 
 1. **Tracking** (``tracker``): KLT (``cv2.calcOpticalFlowPyrLK``) with a forward-backward check
    (``FB_MAX_PX``); new corners when fewer than ``REPLENISH`` x ``max_features``

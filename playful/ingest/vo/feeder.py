@@ -35,12 +35,18 @@ log = logging.getLogger("playful.ingest")
 __all__ = ["VOFeeder"]
 
 QUEUE_FRAMES = 4  # decoded frames waiting for the VO thread
+# default tracking rates (--vo-fps). Without IMU, 10 rather than 15 on 30 fps video: on seven synthetic
+# 30 fps sets (benchmarks/vo_noise.py --video-fps 30, six draws) 89 bad play steps against 115 (of
+# about 1040), push 26 against 47, and a third less VO time; only 10 fps sets were measured before.
+# With IMU, frames between kept ones are tracked only where following points is hard, up to 15 a second
+VO_FPS_IMU, VO_FPS_NO_IMU = 15.0, 10.0
 
 
 class VOFeeder:
     """Visual odometry fed with grayscale frames while the recording decodes (``--poses vo``).
 
-    Tracks at ``config.vo_fps`` (every decoded frame when the source is slower) plus
+    Tracks at ``config.vo_fps`` (default ``VO_FPS_IMU`` or ``VO_FPS_NO_IMU``; every decoded frame
+    when the source is slower) plus
     every kept frame, at ``config.vo_size`` on the short side, in display orientation
     (the calibration describes the displayed image). IMU rotations are used unless
     ``vo_imu`` is off or the video is turned by a quarter turn (its camera axes then
@@ -77,7 +83,8 @@ class VOFeeder:
             flip, base = np.diag([-1.0, -1.0, 1.0]), rot
             rot = lambda t: None if (R := base(t)) is None else flip @ R @ flip  # noqa: E731
         vo = VisualOdometry(camera, VOOptions(mask=config.mask, track_size=config.vo_size), rot)
-        track_fps = config.vo_fps if config.vo_fps < info.fps * 0.999 else None
+        fps = config.vo_fps or (VO_FPS_IMU if rot is not None else VO_FPS_NO_IMU)
+        track_fps = fps if fps < info.fps * 0.999 else None
         return cls(vo, (w, h), track_fps, "vo+imu" if rot is not None else "vo")
 
     def __call__(self, frame, time: float, kept: bool = True) -> None:

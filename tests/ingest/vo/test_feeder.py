@@ -119,3 +119,25 @@ def test_the_lens_approximation_follows_whether_the_video_is_a_gopros(tmp_path, 
     assert phone.focal == pytest.approx(OTHER_FOCAL_PER_DIAGONAL * np.hypot(160, 90))
     hfov = 2 * np.degrees(np.arctan(80 / phone.focal))
     assert 71 < hfov < 73  # a phone's 26 mm-equivalent main camera across 16:9
+
+
+@pytest.mark.parametrize(("vo_imu", "vo_fps", "rate", "label"),
+                         [(True, None, 15.0, "vo+imu"), (False, None, 10.0, "vo"), (False, 12.0, 12.0, "vo")])
+def test_the_tracking_rate_follows_whether_vo_has_imu_rotations(gopro_dir, tmp_path, vo_imu, vo_fps, rate, label):
+    """A 29.97 fps GoPro file: VO tracks at most 15 frames a second with IMU rotations, 10 without
+    (the more accurate rate there: VO_FPS_NO_IMU's comment), or at the rate asked for."""
+    import shutil
+
+    from playful.ingest.decode import probe
+    from playful.ingest.discover import discover
+    from playful.ingest.frame_telemetry import recording_telemetry
+
+    (tmp_path / "v").mkdir()
+    shutil.copy(gopro_dir / "karma.mp4", tmp_path / "v")
+    (rec,) = discover(tmp_path / "v")
+    info = probe(rec.paths)
+    config = IngestConfig(videos=tmp_path / "v", out=tmp_path / "c", poses="vo", vo_imu=vo_imu, vo_fps=vo_fps)
+    feeder = VOFeeder.create(rec, info, config, recording_telemetry(rec.paths, info.chapter_offsets))
+    feeder.close()
+    assert info.fps == pytest.approx(29.97, abs=0.01)
+    assert (feeder.track_fps, feeder.label) == (rate, label)
