@@ -118,9 +118,9 @@ class Refinement:
                 self._forget()
         self.taken = max(self.taken, frozen)
         done = [fut for fut in self._running if fut.done()]
+        self._running = [fut for fut in self._running if fut not in done]
         for fut in done:
             fut.result()  # a window that failed raises here, in the tracking thread
-        self._running = [fut for fut in self._running if fut not in done]
 
     @property
     def released(self) -> int:
@@ -130,21 +130,25 @@ class Refinement:
         return self.taken
 
     def finish(self) -> None:
-        """Adjust the remaining windows (the track is complete) and wait for every window."""
+        """Adjust the remaining windows (the track is complete) and wait for every window; a window
+        that failed raises here."""
         self.advance(len(self.frames))
         self._close_segment()
         self._segment, self._sel, self._where, self._maps = None, [], [], []
-        self.close()
+        running, self._running = self._running, []
+        try:
+            for fut in running:
+                fut.result()
+        finally:
+            self.close()
 
     def close(self) -> None:
-        """Wait for the windows taken so far and end the worker thread (idempotent); a window that
-        failed raises here."""
+        """End the worker thread once its windows are done (idempotent; never raises: it also runs
+        when the recording is given up)."""
         if self._pool is not None:
-            self._pool.shutdown(wait=True)
+            self._pool.shutdown(wait=True, cancel_futures=True)
             self._pool = None
-        running, self._running = self._running, []
-        for fut in running:
-            fut.result()
+        self._running = []
 
     def _forget(self) -> None:
         """Drop what no later window needs: the frames before the next window's first, and the

@@ -141,3 +141,20 @@ def test_the_tracking_rate_follows_whether_vo_has_imu_rotations(gopro_dir, tmp_p
     feeder.close()
     assert info.fps == pytest.approx(29.97, abs=0.01)
     assert (feeder.track_fps, feeder.label) == (rate, label)
+
+
+def test_a_bundle_adjustment_that_fails_is_the_recordings_error_and_leaves_no_thread(tmp_path_factory, tmp_path,
+                                                                                      monkeypatch):
+    """12 s: the first window is adjusted while the recording decodes, and fails there."""
+    video = play_video(tmp_path_factory.mktemp("feeder_long"), seconds=12, seed=5, env="garage")
+
+    def broken(*args, **kwargs):
+        raise RuntimeError("bundle adjustment fell over")
+
+    monkeypatch.setattr("playful.ingest.vo.refine.adjust_window", broken)
+    summary = ingest(IngestConfig(videos=video, out=tmp_path / "c", fps=5, size=64, poses="vo", workers=1,
+                                  vo_imu=False))
+    (row,) = summary.rows
+    assert row["status"] == "error" and "bundle adjustment fell over" in row["error"] and str(video) in row["error"]
+    assert not (tmp_path / "c" / "frames").exists() or not list((tmp_path / "c" / "frames").iterdir())
+    assert not vo_threads()

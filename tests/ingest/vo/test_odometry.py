@@ -152,3 +152,21 @@ def test_a_track_given_up_before_its_end_leaves_no_thread(long_walk):
     assert vo.refinement.released >= 45  # windows were taken, so the worker ran
     vo.close()
     assert not [t for t in threading.enumerate() if t.name.startswith("playful-ba")]
+
+
+def test_a_window_that_fails_on_the_worker_raises_in_the_tracking_thread(long_walk, monkeypatch):
+    """...at the next frame or at the end, and closing the VO afterwards raises nothing."""
+    import threading
+
+    def broken(*args, **kwargs):
+        raise RuntimeError("bundle adjustment fell over")
+
+    monkeypatch.setattr(refine, "adjust_window", broken)
+    cam, frames, _ = long_walk
+    vo = VisualOdometry(cam, VOOptions(use_imu=False))
+    with pytest.raises(RuntimeError, match="fell over"):
+        for gray, t in frames:
+            vo.add(gray, t)
+        vo.finish()
+    vo.close()
+    assert not [t for t in threading.enumerate() if t.name.startswith("playful-ba")]
