@@ -41,6 +41,8 @@ The default sets are 10 fps video, which the VO tracks frame by frame. A camera'
 ``--vo-fps``: at 10 (the ingest's default without IMU) play 77-109 bad steps (mean 88.8) of
 about 1040, pooled p90 7.4-10.8 deg, push 22-35 (26.3), p90 6.4-8.7; at 15, play 108-124
 (114.5), p90 10.3-13.9, push 37-53 (47.2), p90 8.1-11.6 (six draws, measured at 98ac71b).
+On sets 8-10 (``--seeds 8 9 10``, not used to choose): play 29-52 (43.2) against 42-69 (53.7),
+push 21-29 (25.5) against 23-33 (28.0).
 """
 
 from __future__ import annotations
