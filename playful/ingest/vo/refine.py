@@ -96,7 +96,7 @@ class Refinement:
     def advance(self, frozen: int) -> None:
         """Take the frames before index ``frozen`` (nothing will change them again) and every window
         they complete; frames before :attr:`released` no longer need their tracks."""
-        first = {id(k): m for m, k in self.map_first.items()}
+        first = {id(k): m for m, k in self.map_first.items()} if frozen > self.taken else {}
         for i in range(self.taken, frozen):
             f = self.frames[i]
             new = first.get(id(f))
