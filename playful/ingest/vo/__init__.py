@@ -29,8 +29,9 @@ and always without IMU (``Tracker.wants``):
    keyframe (``cv2.USAC_ACCURATE``, all common tracks) where the two agree within
    ``E_AGREE_DEG``: PnP rotations couple with landmark depth errors.
 3. **Initialisation** (and re-initialisation): wait until the rotation-compensated
-   median parallax to the first frame exceeds ``INIT_PX`` (``INIT_PX_NO_IMU``),
-   then solve the translation direction: with a known rotation R each
+   median parallax to the first frame exceeds ``INIT_PX`` (``INIT_PX_NO_IMU``, which
+   eases off after ``INIT_EASE_S`` of waiting to ``INIT_EASE_TO`` of it at the timeout:
+   slow motion over a far scene), then solve the translation direction: with a known rotation R each
    correspondence gives ``t . (R x1 x x2) = 0``, a 2-point RANSAC + linear least
    squares problem (sign by cheirality); without IMU the essential matrix.
    Inliers are triangulated into landmarks; the frames in between get PnP poses

@@ -56,6 +56,8 @@ E_AGREE_DEG = 3.0      # ... and its largest disagreement with PnP
 MIN_SHARED = 5         # landmarks of a lost map seen again that fix a new map's scale
 RELOCALISE_FRAMES = 30  # at most this many frames before a new map's first view are placed on it
 INIT_TIMEOUT_S = 3.0   # pending frames of an initialisation that never succeeds become invalid
+INIT_EASE_S = 2.0      # no IMU: after this long waiting, the parallax a map needs eases off ...
+INIT_EASE_TO = 0.6     # ... to this share of INIT_PX_NO_IMU at the timeout (slow motion over a far scene)
 
 
 @dataclass(frozen=True)
@@ -320,6 +322,17 @@ class VisualOdometry:
         fr.valid, fr.quality = True, 0.0
         self.init_frame, self.pending = fr, []
 
+    def _parallax_needed(self, waited: float) -> float:
+        """Compensated parallax (px) a map without IMU starts on, after ``waited`` s of waiting:
+        ``INIT_PX_NO_IMU``, easing after ``INIT_EASE_S`` to ``INIT_EASE_TO`` of it at the timeout. A
+        drone drifting over a far landscape (karma.mp4 at 10 frames a second) never reached the full
+        parallax before the timeout, and each restart threw the baseline away; the synthetic sets
+        (10 and 30 fps, tuning and holdout) measured the same with the easing as without."""
+        if waited <= INIT_EASE_S:
+            return self.init_px
+        eased = (waited - INIT_EASE_S) / (INIT_TIMEOUT_S - INIT_EASE_S)
+        return self.init_px * max(INIT_EASE_TO, 1.0 - (1.0 - INIT_EASE_TO) * eased)
+
     def _rotation_only(self, fr: _Frame, R21: np.ndarray, support: float) -> None:
         """No parallax yet: the frame keeps the first view's centre (a zero step) and turns by R21."""
         k = self.init_frame
@@ -370,6 +383,7 @@ class VisualOdometry:
             # without IMU a frame is called rotation-only (a zero step) only when a pure rotation
             # explains its motion to within STILL_PX; otherwise it waits for the map (and PnP)
             raw = float(np.median(np.linalg.norm(x2 - x1, axis=1))) * self.f
+            need = self._parallax_needed(fr.time - k.time)
             if raw < self.pause_px:  # no image motion at all
                 self._rotation_only(fr, np.eye(3), support)
                 return
@@ -383,8 +397,8 @@ class VisualOdometry:
                 if par < self.still_px:
                     self._rotation_only(fr, Rh, support)
                     return
-                fr.R_rel = Rh if par < self.init_px else None
-            if raw < self.init_px or fr.R_rel is not None:
+                fr.R_rel = Rh if par < need else None
+            if raw < need or fr.R_rel is not None:
                 # a rotation that explains the motion to within INIT_PX leaves the essential matrix
                 # near-degenerate: its rotation and direction are then noise, and so would the map be
                 self._wait(fr)
@@ -396,7 +410,7 @@ class VisualOdometry:
             _, R21, t21, m2 = cv2.recoverPose(E, x1, x2, np.eye(3), mask=m.copy())
             inl = m2.ravel() > 0
             t21 = t21.ravel()
-            if self._parallax_px(x1[inl], x2[inl], R21) < self.init_px if inl.sum() else True:
+            if self._parallax_px(x1[inl], x2[inl], R21) < need if inl.sum() else True:
                 self._wait(fr)
                 return
         if t21 is None or inl.sum() < MIN_INLIERS:

@@ -170,3 +170,48 @@ def test_a_window_that_fails_on_the_worker_raises_in_the_tracking_thread(long_wa
         vo.finish()
     vo.close()
     assert not [t for t in threading.enumerate() if t.name.startswith("playful-ba")]
+
+
+def drift_scene() -> np.ndarray:
+    """150 points 1.5-12 m away (uniform in inverse depth: their parallax differs, so that no
+    homography explains a translation)."""
+    rng = np.random.default_rng(0)
+    Z = 1 / rng.uniform(1 / 12, 1 / 1.5, 150)
+    return np.column_stack([rng.uniform(-0.6, 0.6, 150) * Z, rng.uniform(-0.4, 0.4, 150) * Z, Z])
+
+
+DRIFT = np.array([0.6, 0.0, 0.8])  # sideways and forwards: no rotation explains that image motion
+
+
+def slow_drift(vo, X: np.ndarray, speed: float, seconds: float) -> None:
+    """Frames 0.1 s apart from a camera drifting along ``DRIFT`` at ``speed`` m/s past the points
+    ``X``, without turning (exact projections: all the image motion is parallax)."""
+    for i in range(int(round(seconds / 0.1)) + 1):
+        Y = X - DRIFT * speed * 0.1 * i
+        fr = odometry._Frame(0.1 * i, np.arange(len(X)), Y[:, :2] / Y[:, 2:3], None, segment=vo.segment, index=i)
+        vo.frames.append(fr)
+        vo._step(fr)
+
+
+def test_a_map_starts_on_a_slow_drift_before_the_initialisation_times_out():
+    """Without IMU, the parallax a map needs eases off after INIT_EASE_S of waiting: a camera drifting
+    so slowly that its median parallax reaches 75 % of INIT_PX_NO_IMU only at the timeout still starts
+    a map, and moves the way it drifts. (Without the easing, no map: 7 of the 31 frames posed, by
+    rotations; each restart threw the baseline away, as on karma.mp4 at 10 frames a second.)"""
+    from playful.ingest.calibration import approximate_camera
+
+    cam = approximate_camera(320, 240)
+    need = odometry.INIT_PX_NO_IMU * cam.focal / odometry.REFERENCE_FOCAL
+    X = drift_scene()
+    moved = X - DRIFT * 0.01  # 1 cm on: the image motion (px) grows about linearly over a few cm
+    per_m = cam.focal * np.median(np.linalg.norm(moved[:, :2] / moved[:, 2:] - X[:, :2] / X[:, 2:], axis=1)) / 0.01
+    speed = 0.75 * need / (per_m * odometry.INIT_TIMEOUT_S)
+    vo = VisualOdometry(cam, VOOptions(mask=None, use_imu=False))
+    slow_drift(vo, X, speed, odometry.INIT_TIMEOUT_S)
+    assert vo.maps == 1 and vo.kf is not None
+    assert odometry.INIT_EASE_S < vo.kf.time <= odometry.INIT_TIMEOUT_S
+    first, second = vo.map_first[1], vo.kf
+    step = second.C - first.C
+    assert np.degrees(np.arccos(min(1.0, step @ DRIFT / np.linalg.norm(step)))) < 2.0, step  # the way it drifted
+    assert all(f.valid for f in vo.frames)
+    vo.close()
