@@ -37,7 +37,7 @@ __all__ = ["VOFeeder"]
 QUEUE_FRAMES = 4  # decoded frames waiting for the VO thread
 # default tracking rates (--vo-fps). Without IMU, 10 rather than 15 on 30 fps video: on seven synthetic
 # 30 fps sets (benchmarks/vo_noise.py --video-fps 30, six draws) 89 bad play steps against 115 (of
-# about 1040), push 26 against 47, and a third less VO time; only 10 fps sets were measured before.
+# about 1040), push 26 against 47, and their ingest 25 % faster; only 10 fps sets were measured before.
 # With IMU, frames between kept ones are tracked only where following points is hard, up to 15 a second
 VO_FPS_IMU, VO_FPS_NO_IMU = 15.0, 10.0
 
@@ -45,14 +45,13 @@ VO_FPS_IMU, VO_FPS_NO_IMU = 15.0, 10.0
 class VOFeeder:
     """Visual odometry fed with grayscale frames while the recording decodes (``--poses vo``).
 
-    Tracks at ``config.vo_fps`` (default ``VO_FPS_IMU`` or ``VO_FPS_NO_IMU``; every decoded frame
-    when the source is slower) plus
-    every kept frame, at ``config.vo_size`` on the short side, in display orientation
-    (the calibration describes the displayed image). IMU rotations are used unless
-    ``vo_imu`` is off or the video is turned by a quarter turn (its camera axes then
-    differ from the IMU's; a half turn is applied as such). The odometry runs on a
-    thread of its own (``threaded``; see the module docstring); :meth:`poses` or
-    :meth:`close` ends it.
+    Tracks at ``config.vo_fps`` (default ``VO_FPS_IMU`` or ``VO_FPS_NO_IMU``; every decoded
+    frame when the source is slower) plus every kept frame, at ``config.vo_size`` on the
+    short side, in display orientation (the calibration describes the displayed image).
+    IMU rotations are used unless ``vo_imu`` is off or the video is turned by a quarter
+    turn (its camera axes then differ from the IMU's; a half turn is applied as such).
+    The odometry runs on a thread of its own (``threaded``; see the module docstring);
+    :meth:`poses` or :meth:`close` ends it.
     """
 
     def __init__(self, vo, size: tuple[int, int], track_fps: float | None, label: str, threaded: bool = True):
