@@ -43,6 +43,19 @@ about 1040, pooled p90 7.4-10.8 deg, push 22-35 (26.3), p90 6.4-8.7; at 15, play
 (114.5), p90 10.3-13.9, push 37-53 (47.2), p90 8.1-11.6 (six draws, measured at 98ac71b).
 On sets 8-10 (``--seeds 8 9 10``, not used to choose): play 29-52 (43.2) against 42-69 (53.7),
 push 21-29 (25.5) against 23-33 (28.0).
+
+Edge normals in the refinement (session 11; invalid frames unchanged, IMU poses bit-identical),
+mean bad steps before -> after:
+
+    sets                      draws   play             push
+    10 fps, 1-7               8       104.2 -> 94.4    24.8 -> 16.6
+    10 fps, 8-10 (holdout)    16       43.6 -> 43.3    27.1 -> 26.2
+    30 fps, 1-7               6        89.0 -> 83.8    26.3 -> 14.5
+    30 fps, 8-10 (holdout)    6        41.3 -> 36.3    25.5 -> 26.2
+
+Dropping edge points at detection instead helped push as much (30 fps: 14.8) but raised
+play's invalid frames to 4.4-5.6 %, and made play on the 30 fps sets worse (109.8): in a
+plain room the edges are most of what constrains the rotation.
 """
 
 from __future__ import annotations

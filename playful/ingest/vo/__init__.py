@@ -96,8 +96,14 @@ and always without IMU (``Tracker.wants``):
    under 1 kB a tracked frame. Vision-only
    rotations are the weak part of the per-frame solvers (a 0.1 deg error turns a
    2 cm step at 1 m into a 5 deg direction error); the joint solution shares every
-   frame's evidence. With IMU rotations the per-frame solution already meets the
-   accuracy targets, so the refinement is skipped there (it would cost time only).
+   frame's evidence. A point on an edge (its structure tensor's eigenvalues differ by
+   more than ``tracker.EDGE_RATIO``: in a plain room most Shi-Tomasi points lie on
+   the edges of walls and furniture) is followed by KLT across its edge only; along
+   it the point slides (the aperture problem). The tracker measures each point's edge
+   normal in every frame (``tracker.edge_normals``), and the adjustment counts an edge
+   observation's error along the edge by ``BA_EDGE_ALONG`` only. With IMU rotations
+   the per-frame solution already meets the accuracy targets, so the refinement is
+   skipped there (it would cost time only).
 
 Monocular scale is unknown: VO positions are in arbitrary units (the first
 baseline), so actions are normalised per recording (``run-max``, a robust

@@ -39,9 +39,14 @@ def rotvec_to_matrix(w: np.ndarray) -> np.ndarray:
 
 def bundle_adjust(R: np.ndarray, C: np.ndarray, X: np.ndarray, cam: np.ndarray, pt: np.ndarray,
                   obs: np.ndarray, free: np.ndarray, f: float, huber_px: float = 1.0,
-                  iterations: int = 5) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+                  iterations: int = 5, normals: np.ndarray | None = None,
+                  along: float = 0.1) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """Refine (n, 3, 3) rotations R, (n, 3) centres C of the poses where ``free`` and all (m, 3)
     points X from observations ``obs[k]`` (normalised) of point ``pt[k]`` in camera ``cam[k]``.
+
+    ``normals[k]``, where non-zero, is the unit normal of the edge observation k lies on: its
+    error along the edge counts by ``along`` only (a KLT point there slides; the residual is
+    whitened by ``along I + (1 - along) n n^T``, a point-on-line constraint where ``along`` = 0).
 
     Poses not free fix the gauge (at least one must be fixed; the scale is left where the
     damped steps keep it). A camera observes a point at most once. At most ``iterations``
@@ -59,6 +64,12 @@ def bundle_adjust(R: np.ndarray, C: np.ndarray, X: np.ndarray, cam: np.ndarray, 
     cs = slot[cam]  # pose slot of each observation (-1: fixed)
     has = cs >= 0
 
+    # the whitening of the edge observations' residuals (the others' is the identity)
+    on_edge = np.flatnonzero(np.any(normals != 0, axis=1)) if normals is not None else np.zeros(0, int)
+    if len(on_edge):
+        ne = normals[on_edge]
+        L = along * np.eye(2) + (1 - along) * (ne[:, :, None] * ne[:, None, :])
+
     def unpack(p):
         w, c = p[:3 * nf].reshape(nf, 3), p[3 * nf:6 * nf].reshape(nf, 3)
         Rn, Cn = R.copy(), C.copy()
@@ -75,7 +86,10 @@ def bundle_adjust(R: np.ndarray, C: np.ndarray, X: np.ndarray, cam: np.ndarray, 
 
     def fun(p):
         _, Y, z = camera_points(p)
-        return ((Y[:, :2] / z[:, None] - obs) * f).ravel()
+        r = (Y[:, :2] / z[:, None] - obs) * f
+        if len(on_edge):
+            r[on_edge] = np.einsum("kij,kj->ki", L, r[on_edge])
+        return r.ravel()
 
     def blocks(p):
         """Per-observation Jacobians: (k, 2, 6) of the pose (w, C), (k, 2, 3) of the point."""
@@ -90,6 +104,8 @@ def bundle_adjust(R: np.ndarray, C: np.ndarray, X: np.ndarray, cam: np.ndarray, 
         PR[:, 0] = a * Rk[:, :, 0] + b[:, :1] * Rk[:, :, 2]
         PR[:, 1] = a * Rk[:, :, 1] + b[:, 1:] * Rk[:, :, 2]
         J[:, :, 3:] = -PR
+        if len(on_edge):
+            J[on_edge], PR[on_edge] = L @ J[on_edge], L @ PR[on_edge]
         return J, PR
 
     def cost(r):  # Huber, on each observation's pixel error

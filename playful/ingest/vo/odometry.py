@@ -121,6 +121,7 @@ class _Frame:
     R_rel: np.ndarray | None = None  # a waiting frame's rotation from the map's first view (no IMU)
     par: tuple | None = None         # (first view, compensated parallax to it, px) of a waiting frame
     index: int = -1                  # position in VisualOdometry.frames
+    normals: np.ndarray | None = None  # (n, 2) edge normals in normalised coordinates, zero off edges (no IMU)
 
 
 @dataclass
@@ -181,7 +182,10 @@ class VisualOdometry:
                 R_imu = self.R0_imu_inv @ R
         last = self.frames[-1].R_imu if self.frames else None
         ids, pts = self.tracker.track(gray, None if R_imu is None or last is None else R_imu.T @ last, kept)
-        fr = _Frame(float(time), ids, self.cam.normalise(pts), R_imu, segment=self.segment, index=len(self.frames))
+        xn = self.cam.normalise(pts)
+        fr = _Frame(float(time), ids, xn, R_imu, segment=self.segment, index=len(self.frames))
+        if self.tracker.edges:
+            fr.normals = self._normalised_normals(pts, xn, self.tracker.normals)
         self.frames.append(fr)
         try:
             self._step(fr)
@@ -239,8 +243,19 @@ class VisualOdometry:
             self.refinement.advance(frozen)
             frozen = self.refinement.released
         for f in self.frames[self._released:frozen]:
-            f.ids = f.xn = f.R_imu = None
+            f.ids = f.xn = f.R_imu = f.normals = None
         self._released = max(self._released, frozen)
+
+    def _normalised_normals(self, pts: np.ndarray, xn: np.ndarray, normals: np.ndarray) -> np.ndarray:
+        """Edge normals (pixels) as normalised coordinates see them: across the image of the edge's
+        tangent, a pixel along it undistorted (a fisheye lens turns directions)."""
+        out = np.zeros_like(xn)
+        on = np.flatnonzero(np.any(normals != 0, axis=1))
+        if len(on):
+            tangent = self.cam.normalise(pts[on] + np.stack([-normals[on, 1], normals[on, 0]], 1)) - xn[on]
+            tangent /= np.maximum(np.linalg.norm(tangent, axis=1, keepdims=True), 1e-12)
+            out[on] = np.stack([tangent[:, 1], -tangent[:, 0]], 1)
+        return out
 
     # ---- state machine -----------------------------------------------------------
 

@@ -44,6 +44,7 @@ BA_MIN_VIEWS = 3       # observations of a landmark that enter the bundle adjust
 BA_WINDOW = 60         # poses per bundle adjustment (a segment is refined in overlapping windows)
 BA_OVERLAP = 15        # ... of which the first are held from the window before
 BA_HUBER_PX = 0.5      # px where the bundle adjustment's loss turns linear: about twice the KLT noise
+BA_EDGE_ALONG = 0.1    # an observation on an edge counts along it by this share (it slides there)
 BA_GATE_PX = 1.5       # px: observations further than this from the adjusted poses leave for a second pass
 
 
@@ -63,6 +64,7 @@ class Window:
     cam: np.ndarray       # (k,) observing frame (position in ``frames``)
     pt: np.ndarray        # (k,) observed landmark (position in ``keys``)
     obs: np.ndarray       # (k, 2) normalised observations
+    normals: np.ndarray | None  # (k, 2) their edge normals (zero off edges), None: not known
     keys: list            # (map, track id) of each landmark
     X: np.ndarray         # (m, 3) the landmarks as tracking had them
     held: int             # the first ``held`` poses stay (the window before adjusted them)
@@ -189,7 +191,8 @@ class Refinement:
     def _window(self, frames: list, maps: list, held: int) -> Window | None:
         """The observations of the landmarks seen ``BA_MIN_VIEWS`` times in ``frames``; None when
         there are too few to adjust."""
-        cam, pt, obs, pid = [], [], [], {}
+        cam, pt, obs, normals, pid = [], [], [], [], {}
+        edges = all(f.normals is not None for f in frames)
         for c, (f, fmaps) in enumerate(zip(frames, maps)):
             for m in fmaps:
                 for j, t in enumerate(f.ids):
@@ -198,18 +201,21 @@ class Refinement:
                         cam.append(c)
                         pt.append(pid.setdefault(key, len(pid)))
                         obs.append(f.xn[j])
+                        if edges:
+                            normals.append(f.normals[j])
         if len(obs) < 3 * self.min_points:
             return None
         cam, pt, obs = np.array(cam), np.array(pt), np.array(obs)
         # points seen once or twice constrain little; poses seeing few points stay as they are
         keep = np.bincount(pt, minlength=len(pid))[pt] >= BA_MIN_VIEWS
         cam, pt, obs = cam[keep], pt[keep], obs[keep]
+        normals = np.array(normals)[keep] if edges else None
         if len(obs) < 3 * self.min_points:
             return None
         keys = list(pid)
         used, pt = np.unique(pt, return_inverse=True)
         keys = [keys[u] for u in used]
-        return Window(list(frames), cam, pt, obs, keys, np.array([self.points[k] for k in keys]), held)
+        return Window(list(frames), cam, pt, obs, normals, keys, np.array([self.points[k] for k in keys]), held)
 
     def _adjust(self, w: Window) -> None:
         from threadpoolctl import threadpool_limits
@@ -245,7 +251,8 @@ def adjust_window(w: Window, X: np.ndarray, focal: float, min_points: int):
     R = np.array([f.R for f in w.frames])
     C = np.array([f.C for f in w.frames])
     try:
-        R, C, X, err = bundle_adjust(R, C, X, cam, pt, obs, free, focal, huber_px=BA_HUBER_PX)
+        R, C, X, err = bundle_adjust(R, C, X, cam, pt, obs, free, focal, huber_px=BA_HUBER_PX,
+                                     normals=w.normals, along=BA_EDGE_ALONG)
         # Huber's linear tails still let a track that slides along an edge or switches to another
         # corner pull every pose that sees it; a second pass without the observations that
         # disagree with the adjusted poses (ORB-SLAM's local BA does the same) takes its pull away
@@ -254,7 +261,8 @@ def adjust_window(w: Window, X: np.ndarray, focal: float, min_points: int):
         free2 = free & (np.bincount(cam[keep], minlength=n) >= min_points)
         if not keep.all() and free2.sum() >= 2:
             R, C, X, _ = bundle_adjust(R, C, X, cam[keep], pt[keep], obs[keep], free2, focal,
-                                       huber_px=BA_HUBER_PX)
+                                       huber_px=BA_HUBER_PX, along=BA_EDGE_ALONG,
+                                       normals=None if w.normals is None else w.normals[keep])
     except (ValueError, np.linalg.LinAlgError) as e:  # a degenerate problem: keep the poses
         log.debug("VO bundle adjustment at %.2f s failed: %s", w.frames[0].time, e)
         return None

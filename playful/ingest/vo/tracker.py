@@ -15,7 +15,7 @@ import numpy as np
 
 from playful.ingest.vo.solvers import bearing
 
-__all__ = ["Tracker"]
+__all__ = ["Tracker", "edge_normals"]
 
 FB_MAX_PX = 1.0   # forward-backward KLT error, pixels at tracking size
 REPLENISH = 0.5   # detect new corners when fewer than this fraction of max_features survive
@@ -25,6 +25,8 @@ FAST_MIN, FAST_MAX = 2, 40
 REDETECT_FRAMES = 4   # with IMU, frames between detections while no tracks are lost
 HARD_PX = 6.0         # KLT moved points this far from their predicted positions: track in between
 HARD_SURVIVAL = 0.6   # ... or fewer of the points of the last kept frame survived
+EDGE_RATIO = 0.1      # a point whose structure tensor's smaller eigenvalue is under this share of the
+                      # larger lies on an edge (in a plain room most Shi-Tomasi points do)
 
 
 class Tracker:
@@ -38,12 +40,13 @@ class Tracker:
 
     def __init__(self, camera, mask: tuple[float, float, float, float] | None, max_features: int,
                  window: int = 15, dense: bool = True, fast: bool = False, redetect_frames: int = 1,
-                 back_levels: int = KLT_LEVELS):
+                 back_levels: int = KLT_LEVELS, edges: bool = False):
         self.cam = camera
         # FAST corners cost a tenth of Shi-Tomasi's (0.12 against 1.4 ms at 320x240)
         self.fast = cv2.FastFeatureDetector_create(FAST_THRESHOLD, True) if fast else None
         self.max_features = max_features
         self.window, self.dense, self.redetect_frames, self.back_levels = window, dense, redetect_frames, back_levels
+        self.edges = edges
         s = min(camera.width, camera.height) / 240.0
         self.hard_px = HARD_PX * s
         self.min_dist = max(5, int(round(8 * s)))
@@ -52,6 +55,7 @@ class Tracker:
         self.pts = np.zeros((0, 2), np.float32)
         self.ids = np.zeros(0, np.int64)
         self.vel = np.zeros((0, 2))
+        self.normals = np.zeros((0, 2))  # ``edges``: each point's edge normal (pixels), zero off edges
         self.next_id = 0
         self._detected_to, self._since_detect = 0, redetect_frames
         self.hard = True         # the last kept-to-kept interval was hard to follow
@@ -72,12 +76,13 @@ class Tracker:
         interval: on ``benchmarks/vo.py`` the same accuracy at under half the cost.
         Without IMU the prediction is each point's last velocity and vision also solves
         the rotation, which each of those savings made measurably worse: every offered
-        frame, a wider window, Shi-Tomasi corners, 200 points.
+        frame, a wider window, Shi-Tomasi corners, 200 points. Without IMU it also gives
+        each point's edge normal, for the refinement (``edge_normals``).
         """
         if imu:
             return cls(camera, mask, max_features or 120, window=11, dense=False, fast=True,
                        redetect_frames=REDETECT_FRAMES, back_levels=1)
-        return cls(camera, mask, max_features or 200, window=15, dense=True, fast=False)
+        return cls(camera, mask, max_features or 200, window=15, dense=True, fast=False, edges=True)
 
     def _mask_image(self, mask) -> np.ndarray:
         m = np.full((self.cam.height, self.cam.width), 255, np.uint8)
@@ -147,7 +152,8 @@ class Tracker:
 
     def track(self, gray: np.ndarray, R21: np.ndarray | None = None,
               kept: bool = True) -> tuple[np.ndarray, np.ndarray]:
-        """Follow the points into ``gray`` (``R21``: the rotation since the last frame, if known)."""
+        """Follow the points into ``gray`` (``R21``: the rotation since the last frame, if known);
+        with ``edges``, :attr:`normals` then holds their edge normals."""
         if self.prev_gray is not None and len(self.pts):
             p0 = self.pts.reshape(-1, 1, 2)
             guess = self._predict(R21).reshape(-1, 1, 2)
@@ -186,8 +192,37 @@ class Tracker:
                 self.next_id += len(new)
             self._detected_to = len(self.pts)
         self.prev_gray = gray
+        if self.edges:
+            self.normals = edge_normals(gray, self.pts)
         if kept:
             survived = np.isin(self._kept_ids, self.ids, assume_unique=True).mean() if len(self._kept_ids) else 0.0
             self.hard = self._residual > self.hard_px or survived < HARD_SURVIVAL
             self._residual, self._kept_ids = 0.0, self.ids.copy()
         return self.ids.copy(), self.pts.copy()
+
+
+def edge_normals(gray: np.ndarray, pts: np.ndarray, block: int = 5) -> np.ndarray:
+    """(n, 2) unit normal of the edge each point lies on, in pixels, where the structure tensor of
+    its ``block`` window has an eigenvalue ratio under ``EDGE_RATIO``; zero elsewhere.
+
+    KLT follows such a point across its edge only: along it the image does not change, so the
+    point slides (the aperture problem) and only its distance across the edge is measured.
+    """
+    out = np.zeros((len(pts), 2))
+    if not len(pts):
+        return out
+    h = block // 2
+    x = np.clip(np.rint(pts[:, 0]).astype(int), h + 1, gray.shape[1] - 2 - h)
+    y = np.clip(np.rint(pts[:, 1]).astype(int), h + 1, gray.shape[0] - 2 - h)
+    o = np.arange(-h - 1, h + 2)
+    patch = gray[y[:, None, None] + o[None, :, None], x[:, None, None] + o[None, None, :]].astype(np.float32)
+    dx, dy = patch[:, :, 2:] - patch[:, :, :-2], patch[:, 2:] - patch[:, :-2]
+    gx = 3 * (dx[:, :-2] + dx[:, 2:]) + 10 * dx[:, 1:-1]  # Scharr: central differences alone are
+    gy = 3 * (dy[:, :, :-2] + dy[:, :, 2:]) + 10 * dy[:, :, 1:-1]  # off by up to 4-5 deg at 25 deg
+    a, b, c = (gx * gx).sum((1, 2)), (gy * gy).sum((1, 2)), (gx * gy).sum((1, 2))
+    half = (a + b) / 2
+    disc = np.sqrt(np.maximum(half * half - (a * b - c * c), 0))
+    edge = ((half - disc) < EDGE_RATIO * (half + disc)) & (half + disc > 1e-6)
+    theta = 0.5 * np.arctan2(2 * c, a - b)  # direction of the larger eigenvector: across the edge
+    out[edge, 0], out[edge, 1] = np.cos(theta[edge]), np.sin(theta[edge])
+    return out

@@ -215,3 +215,30 @@ def test_a_map_starts_on_a_slow_drift_before_the_initialisation_times_out():
     assert np.degrees(np.arccos(min(1.0, step @ DRIFT / np.linalg.norm(step)))) < 2.0, step  # the way it drifted
     assert all(f.valid for f in vo.frames)
     vo.close()
+
+
+def test_edge_normals_turn_with_the_lens_into_normalised_coordinates():
+    """A straight 3D edge is a curve in a fisheye image but a straight line in normalised
+    coordinates: the normal the tracker measures in pixels must come out across that line."""
+    from playful.ingest.calibration import Camera
+
+    K = np.array([[160.0, 0, 160], [0, 160.0, 120], [0, 0, 1]])
+    cam = Camera(320, 240, K, np.array([0.05, -0.02, 0.004, -0.001]), "fisheye", "test")
+    vo = VisualOdometry(cam, VOOptions(use_imu=False))
+    a, d = np.array([-1.2, -0.6, 1.0]), np.array([1.0, 0.3, 0.4])  # the edge: a + s d, camera frame
+    s = np.linspace(0.2, 2.2, 7)
+    line = a + s[:, None] * d
+    pts = cam.project(line[:, :2] / line[:, 2:])
+    ahead, behind = a + (s + 1e-4)[:, None] * d, a + (s - 1e-4)[:, None] * d
+    tangent_px = cam.project(ahead[:, :2] / ahead[:, 2:]) - cam.project(behind[:, :2] / behind[:, 2:])
+    tangent_px /= np.linalg.norm(tangent_px, axis=1, keepdims=True)
+    normal_px = np.stack([tangent_px[:, 1], -tangent_px[:, 0]], 1)
+    xn = cam.normalise(pts)
+    normals = vo._normalised_normals(pts, xn, normal_px)
+    along = ahead[:, :2] / ahead[:, 2:] - behind[:, :2] / behind[:, 2:]  # the line in normalised coordinates
+    along /= np.linalg.norm(along, axis=1, keepdims=True)
+    np.testing.assert_allclose(np.linalg.norm(normals, axis=1), 1.0, atol=1e-9)
+    assert np.abs(np.sum(normals * along, axis=1)).max() < 2e-3  # across the line, to 0.1 deg
+    assert np.abs(np.sum(normal_px * along, axis=1)).max() > 0.05  # the pixel normal itself is not
+    corners = vo._normalised_normals(pts, xn, np.zeros_like(pts))
+    assert not corners.any()

@@ -13,11 +13,13 @@ from playful.ingest.vo.solvers import project
 FOCAL = 160.0
 
 
-def scene(jumps: float, seed: int, n: int = 30, visible: int = 40, life: int = 10):
+def scene(jumps: float, seed: int, n: int = 30, visible: int = 40, life: int = 10, edges: float = 0.0):
     """``n`` views 0.1 s apart from a camera walking 5 cm a frame and turning slowly; about
     ``visible`` points in view, each followed for ``life`` frames; KLT-like noise (0.3 px), and
     a share ``jumps`` of the observations 2-6 px off (a track that slid along an edge or
-    switched to another corner)."""
+    switched to another corner). A share ``edges`` of the points lie on edges: their tracks follow
+    the motion across the edge only, not along it (KLT's aperture problem), and the frames know
+    each edge's normal."""
     rng = np.random.default_rng(seed)
     m = visible * (n // life + 1)
     X = rng.uniform([-2.0, -1.5, 3.0], [2.0, 1.5, 7.0], (m, 3))
@@ -25,14 +27,24 @@ def scene(jumps: float, seed: int, n: int = 30, visible: int = 40, life: int = 1
     C = np.stack([np.linspace(0, 0.05 * (n - 1), n), 0.05 * np.sin(np.linspace(0, 3, n)),
                   np.linspace(0, 0.3, n)], axis=1)
     R = rotvec_to_matrix(np.stack([np.zeros(n), np.linspace(0, 0.15, n), np.linspace(0, 0.05, n)], axis=1))
+    edge_rng = np.random.default_rng(seed + 1000)  # rng's draws stay those of the scene without edges
+    on_edge = edge_rng.random(m) < edges
+    angle = edge_rng.uniform(0, np.pi, m)
+    normal = np.stack([np.cos(angle), np.sin(angle)], 1) * on_edge[:, None]
+    first = {}  # where each point was first seen
     frames = []
     for i in range(n):
         seen = np.flatnonzero((born <= i) & (i < born + life))
-        xn = project(R[i], C[i], X[seen])[0] + rng.normal(0, 0.3 / FOCAL, (len(seen), 2))
+        true = project(R[i], C[i], X[seen])[0]
+        start = np.array([first.setdefault(int(j), true[k]) for k, j in enumerate(seen)]).reshape(-1, 2)
+        tangent = normal[seen] @ np.array([[0.0, -1.0], [1.0, 0.0]])
+        xn = true - tangent * np.sum(tangent * (true - start), axis=1, keepdims=True)
+        xn += rng.normal(0, 0.3 / FOCAL, (len(seen), 2))
         off = rng.random(len(seen)) < jumps
         d = rng.normal(0, 1, (off.sum(), 2))
         xn[off] += d / np.linalg.norm(d, axis=1, keepdims=True) * rng.uniform(2, 6, (off.sum(), 1)) / FOCAL
-        frames.append(_Frame(0.1 * i, seen.astype(np.int64), xn, None, valid=True, segment=0))
+        frames.append(_Frame(0.1 * i, seen.astype(np.int64), xn, None, valid=True, segment=0,
+                             normals=normal[seen] if edges else None))
     return frames, R, C, X
 
 
@@ -42,10 +54,14 @@ def step_rotation_errors(frames, R) -> np.ndarray:
     return np.degrees(np.linalg.norm(matrix_to_rotvec(np.array(d)), axis=1))
 
 
-def refined(jumps: float, seed: int):
+def refined(jumps: float, seed: int, normals: bool = True, **kinds):
     """(step rotation errors after refine_segments, before): poses perturbed by about 0.4 deg and
-    2 cm (the first view, the map's gauge, stays), points by 5 cm."""
-    frames, R, C, X = scene(jumps, seed)
+    2 cm (the first view, the map's gauge, stays), points by 5 cm; ``normals`` False: the frames do
+    not know the edge normals."""
+    frames, R, C, X = scene(jumps, seed, **kinds)
+    if not normals:
+        for f in frames:
+            f.normals = None
     rng = np.random.default_rng(seed + 100)
     for i, f in enumerate(frames):
         f.R = R[i] @ (rotvec_to_matrix(rng.normal(0, 0.004, (1, 3)))[0] if i else np.eye(3))
@@ -79,6 +95,21 @@ def test_second_pass_without_the_observations_that_jumped(monkeypatch):
     # measured: medians 0.14-0.27 deg against 0.22-0.29, largest 0.42-0.50 against 0.54-1.28
     assert all(g.max() < h.max() for g, h in zip(gated, both))
     assert np.mean([np.median(g) for g in gated]) < 0.85 * np.mean([np.median(h) for h in both])
+
+
+def test_tracks_that_slide_along_their_edges_count_across_them_only():
+    """Half the points lie on edges, and their tracks follow the motion across their edge only (KLT's
+    aperture problem, as in a plain room). With the edges' normals the step rotations come out
+    nearly as close as in the same scene of corners; taking the edge points as corners doubles the
+    errors."""
+    clean = [refined(0.0, seed)[0] for seed in range(3)]
+    known = [refined(0.0, seed, edges=0.5)[0] for seed in range(3)]
+    blind = [refined(0.0, seed, normals=False, edges=0.5)[0] for seed in range(3)]
+    # measured, deg: median 0.13-0.14 (corners), 0.16-0.19 (edges, normals known), 0.45-0.52 (taken
+    # as corners); largest 0.26-0.35, 0.41-0.47, 0.69-0.87
+    assert np.mean([np.median(k) for k in known]) < 1.5 * np.mean([np.median(c) for c in clean])
+    assert all(np.median(b) > 1.5 * np.median(k) for k, b in zip(known, blind))
+    assert np.mean([b.max() for b in blind]) > 1.4 * np.mean([k.max() for k in known])
 
 
 def test_no_second_pass_when_every_observation_agrees(monkeypatch):

@@ -134,3 +134,40 @@ def test_a_plain_view_is_not_searched_for_corners_every_frame(cam, monkeypatch):
         tr.track(img)
     assert 0 < len(tr.pts) < tracker_module.REPLENISH * 200
     assert len(calls) == 1 + 8 // tracker_module.REDETECT_FRAMES
+
+
+def edge_scene(angle_deg: float) -> tuple[np.ndarray, np.ndarray]:
+    """A plain room's view: a bright face whose edge crosses the image at ``angle_deg`` (antialiased,
+    rendered 4x larger), a dark wedge cut out of it (two corners), and a cluttered patch. Also the
+    edge's unit normal."""
+    n = np.array([-np.sin(np.radians(angle_deg)), np.cos(np.radians(angle_deg))])
+    yy, xx = (np.mgrid[0:H * 4, 0:W * 4] + 0.5) / 4
+    img = np.where((xx - 160) * n[0] + (yy - 120) * n[1] > 0, 200.0, 70.0)
+    img[(xx > 230) & (xx < 280) & (yy > 170) & (yy < 210)] = 30.0
+    img = cv2.resize(img, (W, H), interpolation=cv2.INTER_AREA)
+    img[10:70, 10:90] = scene(6)[10:70, 10:90]
+    return np.clip(img, 0, 255).astype(np.uint8), n
+
+
+@pytest.mark.parametrize("angle", [0.0, 25.0, 45.0, 70.0])
+def test_edge_normals_lie_across_straight_edges_only(angle):
+    img, n = edge_scene(angle)
+    along = np.array([n[1], -n[0]])
+    on_edge = np.array([160.0, 120.0]) + np.outer([-60, -30, 30, 60], along)
+    corners = np.array([[230.0, 170.0], [280.0, 210.0]])
+    clutter = np.array([[30.0, 30.0], [50.0, 40.0], [70.0, 55.0]])
+    normals = tracker_module.edge_normals(img, np.concatenate([on_edge, corners, clutter]))
+    cos = np.abs(normals[:4] @ n)  # the sign of a normal carries no meaning
+    assert np.all(cos > np.cos(np.radians(1.0))), np.degrees(np.arccos(np.minimum(cos, 1)))
+    assert not np.any(normals[4:]), normals[4:]
+
+
+def test_the_tracker_without_imu_gives_its_points_edge_normals(cam):
+    img, n = edge_scene(25.0)
+    plain = Tracker.for_vo(cam, None, imu=False)
+    ids, pts = plain.track(img)
+    assert plain.normals.shape == (len(ids), 2)
+    np.testing.assert_array_equal(plain.normals, tracker_module.edge_normals(img, pts))
+    with_imu = Tracker.for_vo(cam, None, imu=True)
+    ids, _ = with_imu.track(img)
+    assert len(ids) and not with_imu.normals.any()  # with IMU they are not needed: not computed
