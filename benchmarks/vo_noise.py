@@ -54,7 +54,7 @@ mean bad steps before -> after:
     30 fps, 8-10 (holdout)    6        41.3 -> 36.3    25.5 -> 26.2
 
 Dropping edge points at detection instead helped push as much (30 fps: 14.8) but raised
-play's invalid frames to 4.4-5.6 %, and made play on the 30 fps sets worse (109.8): in a
+play's invalid frames to 4.1-5.6 %, and made play on the 30 fps sets worse (109.8): in a
 plain room the edges are most of what constrains the rotation.
 """
 

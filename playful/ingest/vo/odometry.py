@@ -608,11 +608,13 @@ class VisualOdometry:
         E, m = self._essential(x1, x2, cv2.USAC_ACCURATE)
         if E is None or E.shape != (3, 3):
             return R, C, inl
-        _, R21, _, _ = cv2.recoverPose(E, x1, x2, np.eye(3), mask=m.copy())
-        R_e = ref.R @ R21.T
-        d = R_e.T @ R
-        if np.degrees(np.arccos(np.clip((np.trace(d) - 1) / 2, -1, 1))) > E_AGREE_DEG:
+        # E gives two rotations, the second turned 180 deg about the baseline: only the one nearer
+        # PnP's can agree with it (choosing by cheirality, cv2.recoverPose, cost as much as the rest)
+        candidates = [ref.R @ R21.T for R21 in cv2.decomposeEssentialMat(E)[:2]]
+        off = [np.degrees(np.arccos(np.clip((np.trace(Rc.T @ R) - 1) / 2, -1, 1))) for Rc in candidates]
+        if min(off) > E_AGREE_DEG:
             return R, C, inl
+        R_e = candidates[int(np.argmin(off))]
         C_e, inl_e = centre_known_rotation(R_e, X, x, self.ransac, self.opt.seed)
         if C_e is None or inl_e.sum() < 0.8 * inl.sum():
             return R, C, inl

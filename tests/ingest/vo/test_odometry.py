@@ -242,3 +242,33 @@ def test_edge_normals_turn_with_the_lens_into_normalised_coordinates():
     assert np.abs(np.sum(normal_px * along, axis=1)).max() > 0.05  # the pixel normal itself is not
     corners = vo._normalised_normals(pts, xn, np.zeros_like(pts))
     assert not corners.any()
+
+
+def test_the_essential_matrix_rotation_replaces_a_pnp_rotation_only_near_it():
+    """Without IMU a PnP rotation is replaced by the rotation of the essential matrix to the last
+    keyframe, of E's two rotations the one near PnP's, where they agree within E_AGREE_DEG."""
+    from playful.geometry import matrix_to_rotvec, rotvec_to_matrix
+    from playful.ingest.calibration import approximate_camera
+    from playful.ingest.vo.solvers import project
+
+    rng = np.random.default_rng(3)
+    cam = approximate_camera(320, 240)
+    vo = VisualOdometry(cam, VOOptions(use_imu=False))
+    X = rng.uniform([-2, -1.5, 3], [2, 1.5, 6], (80, 3))
+    R1, C1 = np.eye(3), np.zeros(3)
+    R2, C2 = rotvec_to_matrix(np.radians([1.0, 4.0, 0.5])), np.array([0.25, 0.02, 0.05])
+    ids = np.arange(80)
+    vo.kf = odometry._Frame(0.0, ids, project(R1, C1, X)[0], None, R=R1, C=C1, valid=True)
+    fr = odometry._Frame(0.1, ids, project(R2, C2, X)[0], None)
+
+    def angle(A, B):
+        return float(np.degrees(np.linalg.norm(matrix_to_rotvec(A.T @ B))))
+
+    inl = np.ones(80, bool)
+    for off_deg, replaced in ((1.0, True), (2.5, True), (4.0, False)):
+        R_pnp = R2 @ rotvec_to_matrix(np.radians([0.0, off_deg, 0.0]))
+        R, C, _ = vo._refine_rotation(fr, R_pnp, C2 + 0.01, inl, X, fr.xn)
+        if replaced:
+            assert angle(R, R2) < 0.01 and np.linalg.norm(C - C2) < 1e-3, off_deg
+        else:
+            np.testing.assert_array_equal(R, R_pnp)
