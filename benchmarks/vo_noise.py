@@ -53,6 +53,9 @@ mean bad steps before -> after:
     30 fps, 1-7               6        89.0 -> 83.8    26.3 -> 14.5
     30 fps, 8-10 (holdout)    6        41.3 -> 36.3    25.5 -> 26.2
 
+and then with E's rotation by decomposition (440be40, 6 % less VO CPU): play 94.4, 83.0, 39.8,
+34.2; push 16.5, 17.7, 26.1, 24.8 (the same rows).
+
 Dropping edge points at detection instead helped push as much (30 fps: 14.8) but raised
 play's invalid frames to 4.1-5.6 %, and made play on the 30 fps sets worse (109.8): in a
 plain room the edges are most of what constrains the rotation.
