@@ -50,7 +50,7 @@ def bundle_adjust(R: np.ndarray, C: np.ndarray, X: np.ndarray, cam: np.ndarray, 
 
     Poses not free fix the gauge (at least one must be fixed; the scale is left where the
     damped steps keep it). A camera observes a point at most once. At most ``iterations``
-    accepted steps. Returns (R, C, X, per-observation pixel error).
+    accepted steps. Returns (R, C, X, per-observation pixel error, whitened as the edge normals say).
     """
     from scipy.sparse import csr_matrix
 
