@@ -170,4 +170,4 @@ def test_the_tracker_without_imu_gives_its_points_edge_normals(cam):
     np.testing.assert_array_equal(plain.normals, tracker_module.edge_normals(img, pts))
     with_imu = Tracker.for_vo(cam, None, imu=True)
     ids, _ = with_imu.track(img)
-    assert len(ids) and not with_imu.normals.any()  # with IMU they are not needed: not computed
+    assert len(ids) and with_imu.normals.shape == (0, 2)  # with IMU they are not needed: not computed
