@@ -49,12 +49,16 @@ from pathlib import Path
 import numpy as np
 import pyarrow.parquet as pq
 
-from playful.geometry import matrix_to_rotvec, pose_from_tq, quat_to_matrix
-from playful.ingest import IngestConfig, ingest
-from playful.ingest import catalog as cat
-from playful.ingest.poses import poses_at
-from playful.ingest.trajectories import read_trajectory
-from playful.ingest.vo.metrics import pose_metrics
+# the checkout this script is in, before an installed playful (as in vo_noise.py): run from another
+# worktree, it measured whichever checkout the editable install points at
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+from playful.geometry import matrix_to_rotvec, pose_from_tq, quat_to_matrix  # noqa: E402
+from playful.ingest import IngestConfig, ingest  # noqa: E402
+from playful.ingest import catalog as cat  # noqa: E402
+from playful.ingest.poses import poses_at  # noqa: E402
+from playful.ingest.trajectories import read_trajectory  # noqa: E402
+from playful.ingest.vo.metrics import pose_metrics  # noqa: E402
 
 FIXTURES = Path(__file__).resolve().parents[1].parent / "shared" / "fixtures" / "gopro"
 REAL_FILES = {"max-heromode.mp4": "GoPro MAX in HERO mode, 848x480 H.264 29.97 fps, stabilised, CORI and IORI",
