@@ -59,6 +59,18 @@ and then with E's rotation by decomposition (440be40, 6 % less VO CPU): play 94.
 Dropping edge points at detection instead helped push as much (30 fps: 14.8) but raised
 play's invalid frames to 4.1-5.6 %, and made play on the 30 fps sets worse (109.8): in a
 plain room the edges are most of what constrains the rotation.
+
+Tracking's local bundle adjustment (session 12: the latest 20 frames every 5, tracking going on
+from the result; invalid frames 3.89 -> 3.94, 3.32 -> 3.24, 2.60 -> 2.60, 3.00 -> 3.02 % for play),
+mean bad steps before -> after, and draws whose pooled p90 is at most 10 deg:
+
+    sets                      draws   play                     push
+    10 fps, 1-7               8        94.4 -> 76.8 (6 -> 8)   16.5 -> 10.2 (8 -> 8)
+    10 fps, 8-10 (holdout)    16       39.8 -> 40.4 (12 -> 13)  26.1 -> 21.8 (2 -> 4)
+    30 fps, 1-7               6        83.0 -> 75.7 (5 -> 6)   17.7 -> 13.2 (6 -> 6)
+    30 fps, 8-10 (holdout)    6        34.2 -> 38.0 (6 -> 5)   24.8 -> 21.7 (1 -> 2)
+
+It costs time: the no-IMU ingest of max-heromode.mp4 went from 1.49x to 1.96x the plain one.
 """
 
 from __future__ import annotations

@@ -3,12 +3,13 @@
 Accuracy bounds: with IMU the benchmark's targets (median <= 3 deg, p90 <= 10,
 < 5 % invalid, scale <= 0.2; measured here 0.76 / 1.55 deg, 0 %, 0.020). Without
 IMU also the benchmark's targets (median <= 5 deg, p90 <= 10, < 5 % invalid, scale
-<= 0.2; measured 1.8 / 3.4 deg, 3.3 % (1 of 30 kept frames), 0.017; 2.4 / 5.4 deg
-before the refinement knew edge normals, 4.1 / 15.8 deg before the bundle adjustment).
+<= 0.2; measured 2.0 / 3.3 deg, 3.3 % (1 of 30 kept frames), 0.015; 1.8 / 3.4 deg
+before tracking's local bundle adjustment, 2.4 / 5.4 deg before the refinement knew edge
+normals, 4.1 / 15.8 deg before the bundle adjustment).
 The recording is small (320x240, 6 s, 13 moving steps, so that the tests stay fast):
 its p90 is the second-worst step, so the seed test below also holds the bounds for
-other RANSAC draws (every tracked frame, 24 moving steps; seeds 0-7 measured 4.9-7.0
-deg p90, 6.3-9.5 before the edge normals).
+other RANSAC draws (every tracked frame, 24 moving steps; seeds 0-7 measured 4.4-7.4
+deg p90, 4.9-7.0 before the local bundle adjustment, 6.3-9.5 before the edge normals).
 """
 
 from __future__ import annotations

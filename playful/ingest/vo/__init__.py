@@ -55,7 +55,12 @@ and always without IMU (``Tracker.wants``):
    every track is (re-)triangulated from its first keyframe observation (the
    longest baseline, so depth, and with it scale, improves as a point is seen
    longer: the local refinement). New landmarks are placed with poses that came
-   from older ones, so relative scale carries along the recording.
+   from older ones, so relative scale carries along the recording. Without IMU,
+   every ``LOCAL_BA_EVERY`` frames the map's latest ``LOCAL_BA_FRAMES`` valid frames
+   and their landmarks are bundle-adjusted (as in 7.), and tracking goes on from
+   the result: in a blank room the per-frame solvers drift into turning while the
+   camera walks sideways, and PnP on landmarks triangulated from those poses
+   drifts on, further than the windows of 7. can bring back.
 5. **Pauses**: a frame whose rotation-compensated median flow to the previous
    frame is below ``PAUSE_PX`` keeps the previous centre (a zero step).
 6. **Losing the map** (too few landmarks in view after a fast turn) with IMU
@@ -83,7 +88,8 @@ and always without IMU (``Tracker.wants``):
    cannot succeed for ``INIT_TIMEOUT_S`` restarts from its latest waiting frame a
    rotation placed (a fresh first view at the next frame would be a zero step into
    it); its other waiting frames stay invalid unless a rotation explained their
-   motion. Nothing here raises for bad video.
+   motion, and so do the waiting frames of an initialisation a failure ends.
+   Nothing here raises for bad video.
 7. **Refinement** (no IMU; ``refine``, ``bundle``): every segment's poses and landmarks
    (those seen at least ``BA_MIN_VIEWS`` times) are refined together by bundle
    adjustment (robust reprojection error, Levenberg-Marquardt with the points

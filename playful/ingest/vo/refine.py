@@ -24,6 +24,10 @@ first view also those of the map before, which links them. Only landmarks seen
 ``BA_MIN_VIEWS`` times and poses that see ``min_points`` of them take part; the
 others keep their poses. Each window is adjusted twice: the second time without
 the observations the first left more than ``BA_GATE_PX`` off.
+
+Tracking's own local adjustment (``VisualOdometry._local_adjust``) builds its
+windows with :func:`observed_window` and adjusts them with :func:`adjust_window`,
+in the tracking thread.
 """
 
 from __future__ import annotations
@@ -38,7 +42,7 @@ from playful.ingest.vo.bundle import bundle_adjust
 
 log = logging.getLogger("playful.ingest.vo")
 
-__all__ = ["Refinement", "refine_segments"]
+__all__ = ["Refinement", "adjust_window", "observed_window", "refine_segments"]
 
 BA_MIN_VIEWS = 3       # observations of a landmark that enter the bundle adjustment
 BA_WINDOW = 60         # poses per bundle adjustment (a segment is refined in overlapping windows)
@@ -189,42 +193,11 @@ class Refinement:
             self._running.append(self._pool.submit(self._adjust, window))
 
     def _window(self, frames: list, maps: list, held: int) -> Window | None:
-        """The observations of the landmarks seen ``BA_MIN_VIEWS`` times in ``frames``; None when
-        there are too few to adjust."""
-        cam, pt, obs, normals, pid = [], [], [], [], {}
-        edges = all(f.normals is not None for f in frames)
-        for c, (f, fmaps) in enumerate(zip(frames, maps)):
-            for m in fmaps:
-                for j, t in enumerate(f.ids):
-                    key = (m, int(t))
-                    if key in self.points:
-                        cam.append(c)
-                        pt.append(pid.setdefault(key, len(pid)))
-                        obs.append(f.xn[j])
-                        if edges:
-                            normals.append(f.normals[j])
-        if len(obs) < 3 * self.min_points:
-            return None
-        cam, pt, obs = np.array(cam), np.array(pt), np.array(obs)
-        # points seen once or twice constrain little; poses seeing few points stay as they are
-        keep = np.bincount(pt, minlength=len(pid))[pt] >= BA_MIN_VIEWS
-        cam, pt, obs = cam[keep], pt[keep], obs[keep]
-        normals = np.array(normals)[keep] if edges else None
-        if len(obs) < 3 * self.min_points:
-            return None
-        keys = list(pid)
-        used, pt = np.unique(pt, return_inverse=True)
-        keys = [keys[u] for u in used]
-        return Window(list(frames), cam, pt, obs, normals, keys, np.array([self.points[k] for k in keys]), held)
+        return observed_window(frames, maps, self.points, held, self.min_points)
 
     def _adjust(self, w: Window) -> None:
-        from threadpoolctl import threadpool_limits
-
-        # one BLAS thread: the products are small, and more threads spin between them (replaying the
-        # benchmark's 18 recordings: the same wall time, 20 % less CPU for the whole VO)
-        with threadpool_limits(1, user_api="blas"):
-            X = np.array([self._refined.get(k, x) for k, x in zip(w.keys, w.X)])
-            out = adjust_window(w, X, self.focal, self.min_points)
+        X = np.array([self._refined.get(k, x) for k, x in zip(w.keys, w.X)])
+        out = adjust_window(w, X, self.focal, self.min_points)
         if out is None:  # the landmarks stay as the window before left them
             return
         R, C, X = out
@@ -236,9 +209,56 @@ class Refinement:
         self._refined = {w.keys[u]: X[u] for u in seen}
 
 
+def observed_window(frames: list, maps: list, points: dict, held: int, min_points: int) -> Window | None:
+    """The window of ``frames`` (``maps[i]``: the maps frame i observes) over the landmarks of
+    ``points`` (``(map, track id) -> (3,)``) they see ``BA_MIN_VIEWS`` times; None when there are
+    too few observations to adjust. Observations in frame order, landmarks in order of first sight."""
+    order = list(dict.fromkeys(m for fm in maps for m in fm))  # the maps seen, each a small integer
+    slot = {m: i for i, m in enumerate(order)}
+    tracks = [[] for _ in order]
+    for m, t in points:
+        if m in slot:
+            tracks[slot[m]].append(t)
+    tracks = [np.array(ts, np.int64) for ts in tracks]
+    cam, key, rows = [], [], []
+    for c, (f, fmaps) in enumerate(zip(frames, maps)):
+        for m in fmaps:
+            j = np.flatnonzero(np.isin(f.ids, tracks[slot[m]]))
+            cam.append(np.full(len(j), c))
+            key.append(f.ids[j] * len(order) + slot[m])  # one integer per (map, track id)
+            rows.append((f, j))
+    cam, key = np.concatenate(cam), np.concatenate(key)
+    if len(key) < 3 * min_points:
+        return None
+    _, first, inverse = np.unique(key, return_index=True, return_inverse=True)
+    rank = np.empty(len(first), np.int64)
+    rank[np.argsort(first)] = np.arange(len(first))
+    pt = rank[inverse]
+    # points seen once or twice constrain little; poses seeing few points stay as they are
+    keep = np.bincount(pt)[pt] >= BA_MIN_VIEWS
+    if keep.sum() < 3 * min_points:
+        return None
+    obs = np.concatenate([f.xn[j] for f, j in rows])[keep]
+    edges = all(f.normals is not None for f in frames)
+    normals = np.concatenate([f.normals[j] for f, j in rows])[keep] if edges else None
+    cam, pt, key = cam[keep], pt[keep], key[keep]
+    _, at, pt = np.unique(pt, return_index=True, return_inverse=True)
+    keys = [(order[int(q) % len(order)], int(q) // len(order)) for q in key[at]]
+    return Window(list(frames), cam, pt, obs, normals, keys, np.array([points[k] for k in keys]), held)
+
+
 def adjust_window(w: Window, X: np.ndarray, focal: float, min_points: int):
     """(R, C, X) of the window ``w`` adjusted from landmarks ``X``, its first ``w.held`` poses fixed
     (at least the first that sees enough landmarks); None where nothing could be adjusted."""
+    from threadpoolctl import threadpool_limits
+
+    # one BLAS thread: the products are small, and more threads spin between them (replaying the
+    # benchmark's 18 recordings: the same wall time, 20 % less CPU for the whole VO)
+    with threadpool_limits(1, user_api="blas"):
+        return _adjust_window(w, X, focal, min_points)
+
+
+def _adjust_window(w: Window, X: np.ndarray, focal: float, min_points: int):
     cam, pt, obs = w.cam, w.pt, w.obs
     n = len(w.frames)
     sees = np.bincount(cam, minlength=n) >= min_points

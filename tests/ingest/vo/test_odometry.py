@@ -3,6 +3,7 @@ refinement on its thread gives what it gives inline."""
 
 from __future__ import annotations
 
+import dataclasses
 from functools import partialmethod
 
 import av
@@ -11,6 +12,7 @@ import pytest
 
 from playful.ingest.calibration import load_calibration
 from playful.ingest.frame_telemetry import recording_telemetry
+from playful.ingest.vo.bundle import rotvec_to_matrix
 from playful.ingest.vo import (
     VisualOdometry,
     VOOptions,
@@ -103,12 +105,16 @@ def test_tracks_are_let_go_as_the_recording_goes(long_walk, imu):
 
 
 def test_the_refinement_thread_gives_the_poses_it_gives_inline(long_walk, monkeypatch):
-    """Without IMU, windows are adjusted on a worker thread while tracking goes on: the poses are
-    those of adjusting each window as it is taken, to the bit, whatever the thread's timing."""
-    tracks, original = [], refine.Refinement.__init__
+    """Without IMU, windows (and tracking's local adjustments) are adjusted on a worker thread while
+    tracking goes on: the poses are those of adjusting each window as it is taken, to the bit,
+    whatever the thread's timing."""
+    tracks, original, local = [], refine.Refinement.__init__, []
+    adjust = odometry.VisualOdometry._local_adjust
+    monkeypatch.setattr(odometry.VisualOdometry, "_local_adjust", lambda vo, fr: (local.append(fr), adjust(vo, fr)))
     for threaded in (True, False):
         monkeypatch.setattr(refine.Refinement, "__init__", partialmethod(original, threaded=threaded))
         tracks.append(run(long_walk, imu=False).finish())
+    assert len(local) > 30  # 20 a run: every LOCAL_BA_EVERY localised frames where a map has enough of them
     np.testing.assert_array_equal(tracks[0].T_wc, tracks[1].T_wc)
     np.testing.assert_array_equal(tracks[0].valid, tracks[1].valid)
 
@@ -272,3 +278,79 @@ def test_the_essential_matrix_rotation_replaces_a_pnp_rotation_only_near_it():
             assert angle(R, R2) < 0.01 and np.linalg.norm(C - C2) < 1e-3, off_deg
         else:
             np.testing.assert_array_equal(R, R_pnp)
+
+
+def test_the_local_bundle_adjustment_brings_the_latest_poses_back_and_leaves_the_frozen_ones():
+    """Without IMU, tracking goes on from the map's latest frames as a bundle adjustment leaves them:
+    the poses of the last LOCAL_BA_FRAMES - LOCAL_BA_HELD frames come back from an error, the landmarks
+    they see move with them; the held and the frozen frames stay to the bit; an anchor (which holds its keyframe's pose
+    arrays) triangulates from the adjusted pose."""
+    from playful.ingest.calibration import approximate_camera
+    from tests.ingest.vo.test_refine import scene, step_rotation_errors
+
+    frames, R, C, X = scene(jumps=0.0, seed=3, n=30)
+    rng = np.random.default_rng(7)
+    for i, f in enumerate(frames):
+        f.index = i
+        if i >= 15:  # tracking went off from frame 15: about 0.4 deg and 2 cm
+            f.R = R[i] @ rotvec_to_matrix(rng.normal(0, 0.004, (1, 3)))[0]
+            f.C = C[i] + rng.normal(0, 0.02, 3)
+        else:
+            f.R, f.C = R[i].copy(), C[i].copy()
+    cam = approximate_camera(320, 240)
+    vo = VisualOdometry(cam, VOOptions(use_imu=False))
+    vo.frames.extend(frames)
+    vo.maps, vo.map_first[1] = 1, frames[0]
+    for j in range(len(X)):
+        vo._landmark(j, X[j] + rng.normal(0, 0.03, 3))
+    vo._frozen_to = 5
+    t = int(frames[-1].ids[0])
+    vo.anchors[t] = odometry._Anchor(frames[-1].xn[0], frames[-1].R, frames[-1].C)
+    before = [(f.R.copy(), f.C.copy()) for f in frames]
+    start = {j: x.copy() for j, x in vo.landmarks.items()}
+
+    vo._local_adjust(frames[-1])
+    window = frames[-odometry.LOCAL_BA_FRAMES:]
+    held = odometry.LOCAL_BA_HELD
+    for f, (R0, C0) in zip(frames, before):
+        if f.index < window[held].index:  # frozen, outside the window, or held
+            np.testing.assert_array_equal(f.R, R0)
+            np.testing.assert_array_equal(f.C, C0)
+    free = window[held - 1:]
+    errors = step_rotation_errors(free, R[free[0].index:])
+    drifted = step_rotation_errors([dataclasses.replace(f, R=R0) for f, (R0, _) in zip(frames, before)][free[0].index:],
+                                   R[free[0].index:])
+    # measured (scene seeds 3-6): medians 0.10-0.15 deg against 0.53, largest 0.26-0.30 against 0.73
+    assert np.median(errors) < 0.4 * np.median(drifted) and errors.max() < 0.5 * drifted.max()
+    adjusted = [j for j in range(len(X)) if not np.array_equal(vo.landmarks[j], start[j])]
+    assert len(adjusted) > 80  # the points the window sees three times, for tracking and the refinement alike
+    assert all(np.array_equal(vo.points[(1, j)], vo.landmarks[j]) for j in range(len(X)))
+    assert vo.anchors[t].R is frames[-1].R and not np.array_equal(frames[-1].R, before[-1][0])
+    vo.close()
+
+
+def test_a_failure_leaves_the_waiting_frames_of_an_initialisation_as_a_timeout_would():
+    """A camera turning on the spot loses its map (no baseline for new landmarks), waits for a new one,
+    then loses its tracks (a white wall): frames a rotation placed keep their zero steps, a waiting
+    frame whose motion a rotation explained becomes one, the others stay invalid."""
+    from playful.geometry import rotvec_to_matrix as turn
+    from playful.ingest.calibration import approximate_camera
+
+    vo = VisualOdometry(approximate_camera(320, 240), VOOptions(use_imu=False))
+    ids, xn = np.arange(40), np.zeros((40, 2))
+    first = odometry._Frame(0.0, ids, xn, None, R=turn(np.array([0.0, 0.2, 0.0])), C=np.array([1.0, 2.0, 3.0]),
+                            valid=True, index=0)
+    placed = odometry._Frame(0.1, ids, xn, None, R=first.R @ turn(np.array([0.0, 0.01, 0.0])),
+                             C=first.C.copy(), valid=True, index=1)
+    explained = odometry._Frame(0.2, ids, xn, None, R_rel=turn(np.array([0.0, 0.03, 0.0])), index=2)
+    unexplained = odometry._Frame(0.3, ids, xn, None, index=3)
+    wall = odometry._Frame(0.4, np.zeros(0, np.int64), np.zeros((0, 2)), None, index=4)
+    vo.frames += [first, placed, explained, unexplained, wall]
+    vo.init_frame, vo.pending = first, [placed, explained, unexplained]
+    vo._step(wall)
+    assert vo.failures == [(0.4, "0 tracks")] and vo.segment == 1 and vo.init_frame is None
+    assert placed.valid and np.array_equal(placed.C, first.C)
+    assert explained.valid and np.array_equal(explained.C, first.C)
+    np.testing.assert_allclose(explained.R, first.R @ explained.R_rel.T)
+    assert not unexplained.valid and not wall.valid
+    vo.close()
