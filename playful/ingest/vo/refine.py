@@ -33,6 +33,7 @@ in the tracking thread.
 from __future__ import annotations
 
 import logging
+import threading
 from concurrent.futures import Future, ThreadPoolExecutor
 from dataclasses import dataclass
 
@@ -249,13 +250,20 @@ def observed_window(frames: list, maps: list, points: dict, held: int, min_point
 
 def adjust_window(w: Window, X: np.ndarray, focal: float, min_points: int):
     """(R, C, X) of the window ``w`` adjusted from landmarks ``X``, its first ``w.held`` poses fixed
-    (at least the first that sees enough landmarks); None where nothing could be adjusted."""
+    (at least the first that sees enough landmarks); None where nothing could be adjusted.
+
+    One adjustment at a time in the process, with one BLAS thread: the products are small, and
+    more threads spin between them (replaying the benchmark's 18 recordings: the same wall time,
+    20 % less CPU for the whole VO). Two at once, the refinement's on its thread and tracking's
+    local one, gave other sums than either alone (OpenBLAS, its thread count set at run time), so
+    the poses depended on the threads' timing."""
     from threadpoolctl import threadpool_limits
 
-    # one BLAS thread: the products are small, and more threads spin between them (replaying the
-    # benchmark's 18 recordings: the same wall time, 20 % less CPU for the whole VO)
-    with threadpool_limits(1, user_api="blas"):
+    with _one_at_a_time, threadpool_limits(1, user_api="blas"):
         return _adjust_window(w, X, focal, min_points)
+
+
+_one_at_a_time = threading.Lock()
 
 
 def _adjust_window(w: Window, X: np.ndarray, focal: float, min_points: int):

@@ -4,6 +4,7 @@ refinement on its thread gives what it gives inline."""
 from __future__ import annotations
 
 import dataclasses
+import time
 from functools import partialmethod
 
 import av
@@ -104,19 +105,50 @@ def test_tracks_are_let_go_as_the_recording_goes(long_walk, imu):
     assert track.valid[:85].mean() > 0.9 and track.valid[110:].mean() > 0.9
 
 
-def test_the_refinement_thread_gives_the_poses_it_gives_inline(long_walk, monkeypatch):
-    """Without IMU, windows (and tracking's local adjustments) are adjusted on a worker thread while
-    tracking goes on: the poses are those of adjusting each window as it is taken, to the bit,
-    whatever the thread's timing."""
+@pytest.mark.parametrize("delay", [0.0, 0.03])
+def test_the_refinement_thread_gives_the_poses_it_gives_inline(long_walk, monkeypatch, delay):
+    """Without IMU, windows are adjusted on a worker thread while tracking goes on (and adjusts its
+    latest frames itself): the poses are those of adjusting each window as it is taken, to the bit,
+    whatever the thread's timing (``delay``: the worker starts each window up to that late)."""
+    import random
+
     tracks, original, local = [], refine.Refinement.__init__, []
-    adjust = odometry.VisualOdometry._local_adjust
+    adjust, window = odometry.VisualOdometry._local_adjust, refine.Refinement._adjust
+    late = random.Random(0)
     monkeypatch.setattr(odometry.VisualOdometry, "_local_adjust", lambda vo, fr: (local.append(fr), adjust(vo, fr)))
+    monkeypatch.setattr(refine.Refinement, "_adjust",
+                        lambda self, w: (time.sleep(late.uniform(0, delay)) if self._pool else None, window(self, w)))
     for threaded in (True, False):
         monkeypatch.setattr(refine.Refinement, "__init__", partialmethod(original, threaded=threaded))
         tracks.append(run(long_walk, imu=False).finish())
     assert len(local) > 30  # 20 a run: every LOCAL_BA_EVERY localised frames where a map has enough of them
     np.testing.assert_array_equal(tracks[0].T_wc, tracks[1].T_wc)
     np.testing.assert_array_equal(tracks[0].valid, tracks[1].valid)
+
+
+def test_bundle_adjustments_of_two_threads_take_turns(monkeypatch):
+    """The refinement's thread and tracking's local adjustment never adjust at once: OpenBLAS, its
+    thread count set at run time, summed a window of holdout play set 6 office otherwise than alone
+    while the other thread adjusted too (the poses then depended on the threads' timing)."""
+    import threading
+
+    spans, inner = [], refine._adjust_window
+
+    def slow(*args):
+        start = time.perf_counter()
+        time.sleep(0.02)
+        spans.append((start, time.perf_counter()))
+        return inner(*args)
+
+    monkeypatch.setattr(refine, "_adjust_window", slow)
+    w = refine.Window([], np.zeros(0, int), np.zeros(0, int), np.zeros((0, 2)), None, [], np.zeros((0, 3)), 0)
+    threads = [threading.Thread(target=refine.adjust_window, args=(w, w.X, 160.0, 12)) for _ in range(4)]
+    for t in threads:
+        t.start()
+    for t in threads:
+        t.join()
+    spans.sort()
+    assert len(spans) == 4 and all(a[1] <= b[0] for a, b in zip(spans, spans[1:]))
 
 
 def test_the_last_keyframe_and_a_first_view_are_never_frozen():
