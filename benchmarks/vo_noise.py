@@ -61,8 +61,9 @@ play's invalid frames to 4.1-5.6 %, and made play on the 30 fps sets worse (109.
 plain room the edges are most of what constrains the rotation.
 
 Tracking's local bundle adjustment (session 12: the latest 20 frames every 5, tracking going on
-from the result; invalid frames 3.89 -> 3.94, 3.32 -> 3.24, 2.60 -> 2.60, 3.00 -> 3.02 % for play),
-mean bad steps before -> after, and draws whose pooled p90 is at most 10 deg:
+from the result; play's invalid frames, in the table's order, 3.89 -> 3.94, 2.60 -> 2.60,
+3.32 -> 3.24, 3.00 -> 3.02 %), mean bad steps before -> after, and draws whose pooled p90 is at
+most 10 deg:
 
     sets                      draws   play                     push
     10 fps, 1-7               8        94.4 -> 76.8 (6 -> 8)   16.5 -> 10.2 (8 -> 8)
