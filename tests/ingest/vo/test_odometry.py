@@ -13,7 +13,6 @@ import pytest
 
 from playful.ingest.calibration import load_calibration
 from playful.ingest.frame_telemetry import recording_telemetry
-from playful.ingest.vo.bundle import rotvec_to_matrix
 from playful.ingest.vo import (
     VisualOdometry,
     VOOptions,
@@ -21,6 +20,7 @@ from playful.ingest.vo import (
     odometry,
     refine,
 )
+from playful.ingest.vo.bundle import rotvec_to_matrix
 from tests.ingest.helpers import play_video
 
 
@@ -314,9 +314,9 @@ def test_the_essential_matrix_rotation_replaces_a_pnp_rotation_only_near_it():
 
 def test_the_local_bundle_adjustment_brings_the_latest_poses_back_and_leaves_the_frozen_ones():
     """Without IMU, tracking goes on from the map's latest frames as a bundle adjustment leaves them:
-    the poses of the last LOCAL_BA_FRAMES - LOCAL_BA_HELD frames come back from an error, the landmarks
-    they see move with them; the held and the frozen frames stay to the bit; an anchor (which holds its keyframe's pose
-    arrays) triangulates from the adjusted pose."""
+    the poses of the latest valid frames not frozen (at most LOCAL_BA_FRAMES, the first LOCAL_BA_HELD
+    held) come back from an error, and the landmarks they see move with them; the held and the frozen
+    frames stay to the bit; an anchor (which holds its keyframe's pose arrays) sees the adjusted pose."""
     from playful.ingest.calibration import approximate_camera
     from tests.ingest.vo.test_refine import scene, step_rotation_errors
 
@@ -324,7 +324,7 @@ def test_the_local_bundle_adjustment_brings_the_latest_poses_back_and_leaves_the
     rng = np.random.default_rng(7)
     for i, f in enumerate(frames):
         f.index = i
-        if i >= 15:  # tracking went off from frame 15: about 0.4 deg and 2 cm
+        if i >= 19:  # tracking went off after the held frames (14-18): about 0.4 deg and 2 cm
             f.R = R[i] @ rotvec_to_matrix(rng.normal(0, 0.004, (1, 3)))[0]
             f.C = C[i] + rng.normal(0, 0.02, 3)
         else:
@@ -335,27 +335,28 @@ def test_the_local_bundle_adjustment_brings_the_latest_poses_back_and_leaves_the
     vo.maps, vo.map_first[1] = 1, frames[0]
     for j in range(len(X)):
         vo._landmark(j, X[j] + rng.normal(0, 0.03, 3))
-    vo._frozen_to = 5
+    vo._frozen_to = 14  # inside the latest LOCAL_BA_FRAMES: frames 10-13 must not take part
     t = int(frames[-1].ids[0])
     vo.anchors[t] = odometry._Anchor(frames[-1].xn[0], frames[-1].R, frames[-1].C)
     before = [(f.R.copy(), f.C.copy()) for f in frames]
     start = {j: x.copy() for j, x in vo.landmarks.items()}
 
     vo._local_adjust(frames[-1])
-    window = frames[-odometry.LOCAL_BA_FRAMES:]
+    window = frames[vo._frozen_to:][-odometry.LOCAL_BA_FRAMES:]
     held = odometry.LOCAL_BA_HELD
+    assert window[0].index == 14 and len(window) == 16
     for f, (R0, C0) in zip(frames, before):
-        if f.index < window[held].index:  # frozen, outside the window, or held
+        if f.index < window[held].index:  # frozen, or held (frames 15-18 would move if 10-13 took part)
             np.testing.assert_array_equal(f.R, R0)
             np.testing.assert_array_equal(f.C, C0)
     free = window[held - 1:]
     errors = step_rotation_errors(free, R[free[0].index:])
     drifted = step_rotation_errors([dataclasses.replace(f, R=R0) for f, (R0, _) in zip(frames, before)][free[0].index:],
                                    R[free[0].index:])
-    # measured (scene seeds 3-6): medians 0.10-0.15 deg against 0.53, largest 0.26-0.30 against 0.73
+    # measured (scene seeds 3-6): medians 0.09-0.15 deg against 0.48, largest 0.23-0.30 against 0.62
     assert np.median(errors) < 0.4 * np.median(drifted) and errors.max() < 0.5 * drifted.max()
     adjusted = [j for j in range(len(X)) if not np.array_equal(vo.landmarks[j], start[j])]
-    assert len(adjusted) > 80  # the points the window sees three times, for tracking and the refinement alike
+    assert len(adjusted) > 60  # 77-91: the points the window sees three times, for tracking and the refinement alike
     assert all(np.array_equal(vo.points[(1, j)], vo.landmarks[j]) for j in range(len(X)))
     assert vo.anchors[t].R is frames[-1].R and not np.array_equal(frames[-1].R, before[-1][0])
     vo.close()
