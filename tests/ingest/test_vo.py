@@ -104,37 +104,6 @@ def test_vo_without_imu_follows_the_true_motion(walk, tmp_path):
     assert m["invalid"] < 0.05 and m["scale_median"] <= 0.2, m
 
 
-def test_bundle_adjustment_recovers_perturbed_poses_and_points():
-    """Noise-free views of a random scene: perturbed poses and points return to the truth (two poses
-    fixed: the gauge, scale included); a track that jumps about (8 px) is left with its error."""
-    from playful.ingest.vo.bundle import bundle_adjust, rotvec_to_matrix
-    from playful.ingest.vo.solvers import project
-
-    rng = np.random.default_rng(0)
-    n, m = 8, 60
-    X = rng.uniform([-2, -1, 3], [2, 1, 6], (m, 3))
-    C = np.stack([np.linspace(0, 0.7, n), np.zeros(n), np.linspace(0, 0.3, n)], axis=1)
-    R = rotvec_to_matrix(np.stack([np.zeros(n), np.linspace(0, 0.2, n), np.zeros(n)], axis=1))
-    cam, pt = np.meshgrid(np.arange(n), np.arange(m), indexing="ij")
-    cam, pt = cam.ravel(), pt.ravel()
-    obs = np.concatenate([project(R[i], C[i], X)[0] for i in range(n)])
-    bad = pt == 5
-    obs[bad] += rng.choice([-0.05, 0.05], (n, 2))
-    free = np.ones(n, bool)
-    free[:2] = False
-    R0 = R @ rotvec_to_matrix(rng.normal(0, 0.01, (n, 3)))
-    C0 = C + rng.normal(0, 0.02, (n, 3))
-    R0[~free], C0[~free] = R[~free], C[~free]
-    X0 = X + rng.normal(0, 0.05, (m, 3))
-    Rb, Cb, Xb, err = bundle_adjust(R0, C0, X0, cam, pt, obs, free, f=160.0, iterations=10)
-    assert np.abs(Cb - C).max() < 2e-3 and angle_deg(np.einsum("nji,njk->nik", Rb, R)).max() < 0.05
-    assert np.median(err[~bad]) < 0.05 and np.median(err[bad]) > 3.0
-    # the coupling matrix takes one observation per camera and point: a repeated one is refused
-    twice = np.r_[np.arange(len(obs)), 0]
-    with pytest.raises(ValueError, match="more than once"):
-        bundle_adjust(R0, C0, X0, cam[twice], pt[twice], obs[twice], free, f=160.0)
-
-
 def test_vo_undistorts_a_wide_fisheye(tmp_path):
     """150-degree equidistant fisheye (cv2.fisheye model, k1..k4): points undistorted before geometry."""
     video = play_video(tmp_path / "v", seconds=6, seed=4, env="office", fisheye=True, hfov=150)

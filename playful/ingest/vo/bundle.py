@@ -16,7 +16,9 @@ held as a dense (6 poses x 3 points) matrix: for the VO's windows (at most
 Schur complement faster than a ``scipy.sparse`` product (with the block sums
 below, the benchmark's seed-1 bundle adjustments take 1.5 s of CPU instead of 4.4).
 (``scipy.optimize.least_squares`` with LSMR converged too slowly on these
-problems, its sparse direct solve on the full system was slower.)
+problems, its sparse direct solve on the full system was slower.) The block sums
+by point and by pose are ``np.bincount`` s: no scipy, whose import alone cost a
+third of a second of each no-IMU ingest.
 """
 
 from __future__ import annotations
@@ -52,17 +54,15 @@ def bundle_adjust(R: np.ndarray, C: np.ndarray, X: np.ndarray, cam: np.ndarray, 
     damped steps keep it). A camera observes a point at most once. At most ``iterations``
     accepted steps. Returns (R, C, X, per-observation pixel error, whitened as the edge normals say).
     """
-    from scipy.sparse import csr_matrix
-
     n, m, k = len(R), len(X), len(obs)
-    if len(np.unique(np.asarray(cam, np.int64) * max(m, 1) + pt)) != k:
+    if k and np.bincount(np.asarray(cam, np.int64) * m + pt, minlength=n * m).max() > 1:
         raise ValueError("bundle adjustment: a camera observes a point more than once")
     fi = np.flatnonzero(free)
     slot = np.full(n, -1)
     slot[fi] = np.arange(len(fi))
     nf = len(fi)
     cs = slot[cam]  # pose slot of each observation (-1: fixed)
-    has = cs >= 0
+    ho = np.flatnonzero(cs >= 0)
 
     # the whitening of the edge observations' residuals (the others' is the identity)
     on_edge = np.flatnonzero(np.any(normals != 0, axis=1)) if normals is not None else np.zeros(0, int)
@@ -70,30 +70,26 @@ def bundle_adjust(R: np.ndarray, C: np.ndarray, X: np.ndarray, cam: np.ndarray, 
         ne = normals[on_edge]
         L = along * np.eye(2) + (1 - along) * (ne[:, :, None] * ne[:, None, :])
 
-    def unpack(p):
-        w, c = p[:3 * nf].reshape(nf, 3), p[3 * nf:6 * nf].reshape(nf, 3)
+    def moved(step):
+        """The poses and points after ``step`` (free poses' rotation vectors, their centres, the points)."""
+        w, c = step[:3 * nf].reshape(nf, 3), step[3 * nf:6 * nf].reshape(nf, 3)
         Rn, Cn = R.copy(), C.copy()
         Rn[fi] = R[fi] @ rotvec_to_matrix(w)
         Cn[fi] = C[fi] + c
-        return Rn, Cn, X + p[6 * nf:].reshape(m, 3)
+        return Rn, Cn, X + step[6 * nf:].reshape(m, 3)
 
-    def camera_points(p):
-        Rn, Cn, Xn = unpack(p)
-        Rk = Rn[cam]
-        Y = np.einsum("kji,kj->ki", Rk, Xn[pt] - Cn[cam])  # R_cw (X - C)
+    def residuals(R, C, X):
+        """(k, 2) pixel residuals and the camera-frame points they come from (for the Jacobian there)."""
+        Rk = R[cam]
+        Y = np.einsum("kji,kj->ki", Rk, X[pt] - C[cam])  # R_cw (X - C)
         z = np.maximum(Y[:, 2], 1e-6)  # behind the camera: a large, finite residual
-        return Rk, Y, z
-
-    def fun(p):
-        _, Y, z = camera_points(p)
         r = (Y[:, :2] / z[:, None] - obs) * f
         if len(on_edge):
             r[on_edge] = np.einsum("kij,kj->ki", L, r[on_edge])
-        return r.ravel()
+        return r, (Rk, Y, z)
 
-    def blocks(p):
+    def blocks(Rk, Y, z):
         """Per-observation Jacobians: (k, 2, 6) of the pose (w, C), (k, 2, 3) of the point."""
-        Rk, Y, z = camera_points(p)
         # d projection / d Y (pixels) is [[a, 0, b0], [0, a, b1]]: written out, not as (k, 2, 3) products
         a, b = (f / z)[:, None], -f * Y[:, :2] / (z ** 2)[:, None]
         J = np.empty((k, 2, 6))
@@ -109,35 +105,32 @@ def bundle_adjust(R: np.ndarray, C: np.ndarray, X: np.ndarray, cam: np.ndarray, 
         return J, PR
 
     def cost(r):  # Huber, on each observation's pixel error
-        e = np.linalg.norm(r.reshape(k, 2), axis=1)
+        e = np.linalg.norm(r, axis=1)
         return float(np.sum(np.where(e <= huber_px, 0.5 * e ** 2, huber_px * (e - 0.5 * huber_px))))
 
     # Levenberg-Marquardt, iteratively reweighted for Huber; the points are eliminated (Schur
-    # complement, 3x3 blocks), leaving a dense system of the free poses' 6 parameters each
-    p = np.zeros(6 * nf + 3 * m)
-    r = fun(p)
+    # complement, 3x3 blocks), leaving a dense system of the free poses' 6 parameters each.
+    # Each accepted step moves R, C, X, so the parameters are always zero where the system is formed
+    r, at_point = residuals(R, C, X)
     c0 = cost(r)
     lam = 1e-3
-    ho = np.flatnonzero(has)
-    # sums of per-observation blocks by point and by free pose, as sparse products (np.add.at is slower)
-    to_point = csr_matrix((np.ones(k), (pt, np.arange(k))), shape=(m, k))
-    to_pose = csr_matrix((np.ones(len(ho)), (cs[ho], np.arange(len(ho)))), shape=(nf, len(ho)))
+    to_point, to_pose = _GroupSums(pt, m), _GroupSums(cs[ho], nf)
     # where each observation's (6, 3) pose-point block lands in the dense (6 nf, 3 m) coupling
     at = ((6 * cs[ho][:, None, None] + np.arange(6)[None, :, None]) * (3 * m)
           + 3 * pt[ho][:, None, None] + np.arange(3)[None, None, :]).ravel()
     bi = (6 * np.arange(nf)[:, None, None] + np.arange(6)[None, :, None]).repeat(6, axis=2)
     for _ in range(iterations):
-        A, B = blocks(p)
+        A, B = blocks(*at_point)
         A = A[ho]
-        e = np.linalg.norm(r.reshape(k, 2), axis=1)
+        e = np.linalg.norm(r, axis=1)
         wt = np.where(e <= huber_px, 1.0, huber_px / np.maximum(e, 1e-12))[:, None, None]
         rk = r.reshape(k, 2, 1)
         Bt = np.transpose(B, (0, 2, 1))
-        V = (to_point @ (Bt @ (wt * B)).reshape(k, 9)).reshape(m, 3, 3)
-        gl = to_point @ (Bt @ (wt * rk))[..., 0]
+        V = to_point((Bt @ (wt * B)).reshape(k, 9)).reshape(m, 3, 3)
+        gl = to_point((Bt @ (wt * rk))[..., 0])
         At = np.transpose(A, (0, 2, 1))
-        U = (to_pose @ (At @ (wt[ho] * A)).reshape(len(ho), 36)).reshape(nf, 6, 6)
-        gp = to_pose @ (At @ (wt[ho] * rk[ho]))[..., 0]
+        U = to_pose((At @ (wt[ho] * A)).reshape(len(ho), 36)).reshape(nf, 6, 6)
+        gp = to_pose((At @ (wt[ho] * rk[ho]))[..., 0])
         Wk = At @ (wt[ho] * B[ho])  # (h, 6, 3) pose-point coupling of each observation
         Wd = np.zeros((6 * nf, 3 * m))
         Wd.reshape(-1)[at] = Wk.ravel()
@@ -162,11 +155,11 @@ def bundle_adjust(R: np.ndarray, C: np.ndarray, X: np.ndarray, cam: np.ndarray, 
             if not np.isfinite(step).all():
                 lam *= 10
                 continue
-            r1 = fun(p + step)
+            moved_to = moved(step)
+            r1, at1 = residuals(*moved_to)
             c1 = cost(r1)
             if c1 < c0:
-                R, C, X = unpack(p + step)  # re-linearise here: the Jacobian is exact at w = 0
-                r, improved = r1, True
+                (R, C, X), r, at_point, improved = moved_to, r1, at1, True  # re-linearised here
                 lam = max(lam / 3, 1e-6)
                 rel = (c0 - c1) / max(c0, 1e-12)
                 c0 = c1
@@ -174,5 +167,20 @@ def bundle_adjust(R: np.ndarray, C: np.ndarray, X: np.ndarray, cam: np.ndarray, 
             lam *= 10
         if not improved or rel < 1e-4:
             break
-    err = np.linalg.norm(r.reshape(k, 2), axis=1)
-    return R, C, X, err
+    return R, C, X, np.linalg.norm(r, axis=1)
+
+
+class _GroupSums:
+    """Sums of per-observation rows by group (a point, a pose), each in observation order: the
+    order, and so the rounding, of the ``scipy.sparse`` product these sums were before, so that
+    poses stayed the same to the bit. (``np.add.reduceat`` sums in another order.)"""
+
+    def __init__(self, group: np.ndarray, size: int):
+        self.group, self.size, self._bins = np.asarray(group, np.int64), size, {}
+
+    def __call__(self, rows: np.ndarray) -> np.ndarray:
+        width = rows[0].size if len(rows) else int(np.prod(rows.shape[1:]))
+        if width not in self._bins:  # one bin per (group, entry), filled in observation order
+            self._bins[width] = (self.group[:, None] * width + np.arange(width)).ravel()
+        out = np.bincount(self._bins[width], rows.ravel(), minlength=self.size * width)
+        return out.reshape((self.size,) + rows.shape[1:])
