@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import logging
 from collections.abc import Callable
+from contextlib import ExitStack
 from dataclasses import dataclass
 
 import cv2
@@ -168,6 +169,16 @@ class VisualOdometry:
         self.map_first: dict[int, _Frame] = {}  # map -> its first view
         self.refinement = None if self.imu is not None else Refinement(
             self.frames, self.points, self.map_first, self.f, MIN_INLIERS)
+        # without IMU, one BLAS thread until close(): the bundle adjustments' products are small and
+        # more threads spin between them (replaying the benchmark's 18 recordings: the same wall time,
+        # 20 % less CPU), and the count must not change while two threads adjust (refine.adjust_window).
+        # Set here and restored in close(), both in the thread that owns this VO: threadpoolctl lets
+        # only one thread set OpenBLAS's limit
+        self._blas = ExitStack()
+        if self.refinement is not None:
+            from threadpoolctl import threadpool_limits
+
+            self._blas.enter_context(threadpool_limits(1, user_api="blas"))
         self._frozen_to = 0  # frames before this index no longer change (_frozen)
         self._since_local = 0  # frames localised since the last local bundle adjustment
         self._released = 0   # ... and before this one have let their tracks go
@@ -199,9 +210,12 @@ class VisualOdometry:
         self._settle()
 
     def finish(self) -> VOTrack:
-        self._expire_pending(force=True)
-        if self.refinement is not None:
-            self.refinement.finish()
+        try:
+            self._expire_pending(force=True)
+            if self.refinement is not None:
+                self.refinement.finish()
+        finally:
+            self.close()
         n = len(self.frames)
         T = np.tile(np.eye(4), (n, 1, 1))
         valid = np.zeros(n, bool)
@@ -217,9 +231,11 @@ class VisualOdometry:
         return track
 
     def close(self) -> None:
-        """End the refinement's thread, if any (:meth:`finish` does; idempotent)."""
+        """End the refinement's thread, if any, and give BLAS its threads back (:meth:`finish` does;
+        idempotent; call it from the thread that made this VO)."""
         if self.refinement is not None:
             self.refinement.close()
+        self._blas.close()
 
     def _frozen(self) -> int:
         """Frames before this index can no longer change, and the state machine reads only their

@@ -33,7 +33,6 @@ in the tracking thread.
 from __future__ import annotations
 
 import logging
-import threading
 from concurrent.futures import Future, ThreadPoolExecutor
 from dataclasses import dataclass
 
@@ -252,18 +251,13 @@ def adjust_window(w: Window, X: np.ndarray, focal: float, min_points: int):
     """(R, C, X) of the window ``w`` adjusted from landmarks ``X``, its first ``w.held`` poses fixed
     (at least the first that sees enough landmarks); None where nothing could be adjusted.
 
-    One adjustment at a time in the process, with one BLAS thread: the products are small, and
-    more threads spin between them (replaying the benchmark's 18 recordings: the same wall time,
-    20 % less CPU for the whole VO). Two at once, the refinement's on its thread and tracking's
-    local one, gave other sums than either alone (OpenBLAS, its thread count set at run time), so
-    the poses depended on the threads' timing."""
-    from threadpoolctl import threadpool_limits
-
-    with _one_at_a_time, threadpool_limits(1, user_api="blas"):
-        return _adjust_window(w, X, focal, min_points)
-
-
-_one_at_a_time = threading.Lock()
+    The refinement's thread and tracking's local adjustment call this at once. The BLAS thread
+    count must not change meanwhile: OpenBLAS then sums otherwise, and the poses would depend on
+    the threads' timing. ``VisualOdometry`` holds one BLAS thread from start to end for that (see
+    there); setting and restoring a limit around each adjustment did not work from two threads
+    (threadpoolctl lets one thread set OpenBLAS's limit; the others' calls do nothing), and taking
+    turns stalled tracking 0.2 s a recording behind the refinement's windows."""
+    return _adjust_window(w, X, focal, min_points)
 
 
 def _adjust_window(w: Window, X: np.ndarray, focal: float, min_points: int):

@@ -8,6 +8,7 @@ import av
 import numpy as np
 import pyarrow.parquet as pq
 import pytest
+from threadpoolctl import threadpool_info
 
 from playful.ingest import IngestConfig, ingest
 from playful.ingest import catalog as cat
@@ -152,9 +153,11 @@ def test_a_bundle_adjustment_that_fails_is_the_recordings_error_and_leaves_no_th
         raise RuntimeError("bundle adjustment fell over")
 
     monkeypatch.setattr("playful.ingest.vo.refine.adjust_window", broken)
+    blas = {d["num_threads"] for d in threadpool_info() if d["user_api"] == "blas"}
     summary = ingest(IngestConfig(videos=video, out=tmp_path / "c", fps=5, size=64, poses="vo", workers=1,
                                   vo_imu=False))
     (row,) = summary.rows
     assert row["status"] == "error" and "bundle adjustment fell over" in row["error"] and str(video) in row["error"]
     assert not (tmp_path / "c" / "frames").exists() or not list((tmp_path / "c" / "frames").iterdir())
     assert not vo_threads()
+    assert {d["num_threads"] for d in threadpool_info() if d["user_api"] == "blas"} == blas  # given back

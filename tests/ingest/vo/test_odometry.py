@@ -126,29 +126,42 @@ def test_the_refinement_thread_gives_the_poses_it_gives_inline(long_walk, monkey
     np.testing.assert_array_equal(tracks[0].valid, tracks[1].valid)
 
 
-def test_bundle_adjustments_of_two_threads_take_turns(monkeypatch):
-    """The refinement's thread and tracking's local adjustment never adjust at once: OpenBLAS, its
-    thread count set at run time, summed a window of holdout play set 6 office otherwise than alone
-    while the other thread adjusted too (the poses then depended on the threads' timing)."""
+def blas_threads() -> set[int]:
+    from threadpoolctl import threadpool_info
+
+    return {d["num_threads"] for d in threadpool_info() if d["user_api"] == "blas"}
+
+
+def test_without_imu_blas_has_one_thread_from_start_to_finish(long_walk, monkeypatch):
+    """The refinement's thread and tracking adjust at once, so the BLAS thread count must stay put
+    while a VO runs (OpenBLAS sums otherwise at another count): one thread from the VO's start to
+    its finish, in the refinement's thread too (threadpoolctl lets only the thread that set a
+    limit change it; a limit around each adjustment did nothing in the other thread), and the
+    threads given back after. With IMU nothing is adjusted and BLAS is left as it is."""
     import threading
 
-    spans, inner = [], refine._adjust_window
+    from threadpoolctl import threadpool_limits
 
-    def slow(*args):
-        start = time.perf_counter()
-        time.sleep(0.02)
-        spans.append((start, time.perf_counter()))
+    seen, inner = [], refine._adjust_window
+
+    def adjust(*args):
+        seen.append((threading.current_thread().name, blas_threads()))
         return inner(*args)
 
-    monkeypatch.setattr(refine, "_adjust_window", slow)
-    w = refine.Window([], np.zeros(0, int), np.zeros(0, int), np.zeros((0, 2)), None, [], np.zeros((0, 3)), 0)
-    threads = [threading.Thread(target=refine.adjust_window, args=(w, w.X, 160.0, 12)) for _ in range(4)]
-    for t in threads:
-        t.start()
-    for t in threads:
-        t.join()
-    spans.sort()
-    assert len(spans) == 4 and all(a[1] <= b[0] for a, b in zip(spans, spans[1:]))
+    monkeypatch.setattr(refine, "_adjust_window", adjust)
+    with threadpool_limits(2, user_api="blas"):
+        if blas_threads() != {2}:
+            pytest.skip("BLAS cannot have two threads here")
+        vo = run(long_walk, imu=False)
+        during = blas_threads()
+        vo.finish()
+        after = blas_threads()
+        with_imu = run(long_walk, imu=True)
+        during_imu = blas_threads()
+        with_imu.finish()
+    threads = {name.split("_")[0] for name, _ in seen}
+    assert (during, after, during_imu) == ({1}, {2}, {2})
+    assert threads == {"MainThread", "playful-ba"} and all(b == {1} for _, b in seen)
 
 
 def test_the_last_keyframe_and_a_first_view_are_never_frozen():
