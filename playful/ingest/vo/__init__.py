@@ -118,7 +118,7 @@ maximum). ``quality`` is the PnP (or two-view) inlier ratio of each frame.
 Modules: ``tracker`` (KLT feature tracks), ``odometry`` (the state machine),
 ``solvers`` (triangulation, RANSAC solvers), ``refine`` (the windowed refinement),
 ``bundle`` (bundle adjustment), ``imu`` (rotations from the gpmd track), ``feeder``
-(frames from the decoder, on a thread), ``mask`` (the ``--mask`` option),
+(frames from the decoder, tracked and posed on two threads), ``mask`` (the ``--mask`` option),
 ``metrics`` (accuracy against ground truth, for benchmarks and tests).
 Accuracy and cost: ``benchmarks/vo.py``.
 """

@@ -1,15 +1,17 @@
-"""Feeding the VO while a recording decodes (``--poses vo``): grey frames at the tracking size, on a thread.
+"""Feeding the VO while a recording decodes (``--poses vo``): grey frames at the tracking size, on threads.
 
 The decoder hands every offered frame (``decode.kept_frames``'s ``tracker`` hook)
-to :class:`VOFeeder`, which queues it; a worker thread converts the frames the
-tracker wants to grey and runs the odometry on them, in order, so the result is
-the same as running it inline. OpenCV and the decoder release the GIL for their
-heavy work, so tracking overlaps decoding and JPEG encoding where a core is free
-(one recording, or fewer recordings than cores). The queue is short: a VO
-slower than the decoder holds the decoder back instead of piling frames up.
-Both threads only read a decoded frame's planes. A frame that needs swscale
-(10-bit and other formats without an 8-bit Y plane) is converted before it is
-queued: older PyAV releases kept one swscale context per frame, which the two
+to :class:`VOFeeder`, which queues it. A tracking thread converts the frames the
+tracker wants to grey and tracks them (``VisualOdometry.observe``); a second
+thread runs the state machine on what it tracked (``add_observation``), in order,
+so the result is the same as running the odometry inline. OpenCV and the decoder
+release the GIL for their heavy work, so tracking overlaps decoding, JPEG encoding
+and the state machine where a core is free: one recording's VO is paced by the
+slower of its two halves, not by their sum. The queues are short: a VO slower than
+the decoder holds the decoder back instead of piling frames up. Both the decoder
+and the tracking thread only read a decoded frame's planes. A frame that needs
+swscale (10-bit and other formats without an 8-bit Y plane) is converted before it
+is queued: older PyAV releases kept one swscale context per frame, which the two
 threads would then share.
 """
 
@@ -34,7 +36,8 @@ log = logging.getLogger("playful.ingest")
 
 __all__ = ["VOFeeder"]
 
-QUEUE_FRAMES = 4  # decoded frames waiting for the VO thread
+QUEUE_FRAMES = 4        # decoded frames waiting for the tracking thread
+QUEUE_OBSERVATIONS = 4  # tracked frames waiting for the state machine's
 # default tracking rates (--vo-fps). Without IMU, 10 rather than 15 on 30 fps video: on seven synthetic
 # 30 fps sets (benchmarks/vo_noise.py --video-fps 30, six draws) 89 bad play steps against 115 (of
 # about 1040), push 26 against 47, and their ingest 25 % faster; only 10 fps sets were measured before.
@@ -50,19 +53,22 @@ class VOFeeder:
     short side, in display orientation (the calibration describes the displayed image).
     IMU rotations are used unless ``vo_imu`` is off or the video is turned by a quarter
     turn (its camera axes then differ from the IMU's; a half turn is applied as such).
-    The odometry runs on a thread of its own (``threaded``; see the module docstring);
-    :meth:`poses` or :meth:`close` ends it.
+    Tracking and the odometry's state machine run on threads of their own (``threaded``;
+    see the module docstring); :meth:`poses` or :meth:`close` ends them.
     """
 
     def __init__(self, vo, size: tuple[int, int], track_fps: float | None, label: str, threaded: bool = True):
         self.vo, self.size, self.track_fps, self.label = vo, size, track_fps, label
         self._error: BaseException | None = None
-        self._queue: queue.Queue | None = None
-        self._thread: threading.Thread | None = None
+        self._frames: queue.Queue | None = None
+        self._observations: queue.Queue | None = None
+        self._threads: list[threading.Thread] = []
         if threaded:
-            self._queue = queue.Queue(maxsize=QUEUE_FRAMES)
-            self._thread = threading.Thread(target=self._work, name="playful-vo", daemon=True)
-            self._thread.start()
+            self._frames, self._observations = queue.Queue(QUEUE_FRAMES), queue.Queue(QUEUE_OBSERVATIONS)
+            self._threads = [threading.Thread(target=self._track, name="playful-vo-track", daemon=True),
+                             threading.Thread(target=self._pose, name="playful-vo", daemon=True)]
+            for thread in self._threads:
+                thread.start()
 
     @classmethod
     def create(cls, rec: Recording, info: VideoInfo, config: IngestConfig, joined) -> "VOFeeder":
@@ -87,39 +93,60 @@ class VOFeeder:
         return cls(vo, (w, h), track_fps, "vo+imu" if rot is not None else "vo")
 
     def __call__(self, frame, time: float, kept: bool = True) -> None:
-        if self._queue is None:
-            self._add(frame, time, kept)
+        if self._frames is None:
+            observation = self._observe(frame, time, kept)
+            if observation is not None:
+                self.vo.add_observation(observation)
             return
         if self._error is not None:
             raise self._error
         if frame.format.name not in _LUMA_8BIT:
             frame = self._grey(frame)
-        self._queue.put((frame, time, kept))
+        self._frames.put((frame, time, kept))
 
-    def _work(self) -> None:
-        while (item := self._queue.get()) is not None:
+    def _track(self) -> None:
+        """The tracking thread: frames in, observations out; None ends both queues."""
+        while (item := self._frames.get()) is not None:
             if self._error is None:  # after an error, only drain: the decoder must never block
                 try:
-                    self._add(*item)
+                    observation = self._observe(*item)
+                    if observation is not None:
+                        self._observations.put(observation)
                 except BaseException as err:  # noqa: BLE001 - re-raised in the decoding thread
-                    self._error = err
+                    self._fail(err)
+        self._observations.put(None)
+
+    def _pose(self) -> None:
+        """The state machine's thread."""
+        while (observation := self._observations.get()) is not None:
+            if self._error is None:
+                try:
+                    self.vo.add_observation(observation)
+                except BaseException as err:  # noqa: BLE001 - re-raised in the decoding thread
+                    self._fail(err)
+
+    def _fail(self, err: BaseException) -> None:
+        if self._error is None:  # the first error is the recording's
+            self._error = err
 
     def close(self) -> None:
-        """Stop the threads (this one once it has taken every queued frame, and the VO's; idempotent)."""
+        """Stop the threads (these once they have taken every queued frame, and the VO's; idempotent)."""
         self._join()
         self.vo.close()
 
     def _join(self) -> None:
-        if self._thread is not None:
-            self._queue.put(None)
-            self._thread.join()
-            self._thread = None
+        if self._threads:
+            self._frames.put(None)
+            for thread in self._threads:
+                thread.join()
+            self._threads = []
 
-    def _add(self, frame, time: float, kept: bool) -> None:
+    def _observe(self, frame, time: float, kept: bool):
+        """The frame tracked, or None where the tracker does not want it."""
         if not self.vo.tracker.wants(kept):
-            return
+            return None
         gray = frame if isinstance(frame, np.ndarray) else self._grey(frame)
-        self.vo.add(gray, time, kept)
+        return self.vo.observe(gray, time, kept)
 
     def _grey(self, frame) -> np.ndarray:
         """A decoded frame as 8-bit grey at the tracking size, turned upright."""

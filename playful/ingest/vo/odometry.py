@@ -111,6 +111,17 @@ class VOTrack:
         return T, valid, quality, segment
 
 
+@dataclass(frozen=True)
+class Observation:
+    """One tracked frame, as :meth:`VisualOdometry.observe` hands it to the state machine."""
+
+    time: float
+    ids: np.ndarray                # (n,) track ids
+    xn: np.ndarray                 # (n, 2) normalised image points
+    normals: np.ndarray | None     # (n, 2) edge normals, normalised, zero off edges (no IMU)
+    R_imu: np.ndarray | None       # camera-to-world from the IMU, relative to the first frame's
+
+
 @dataclass(slots=True)  # one per tracked frame, for the whole recording
 class _Frame:
     time: float
@@ -155,6 +166,7 @@ class VisualOdometry:
         self.tracker = Tracker.for_vo(camera, options.mask, self.imu is not None, options.max_features)
         self.frames: list[_Frame] = []
         self.R0_imu_inv = None
+        self._last_R_imu: np.ndarray | None = None  # of the latest observed frame
         self.segment = 0
         self._reset_map()
         self.failures: list[tuple[float, str]] = []
@@ -186,6 +198,13 @@ class VisualOdometry:
     # ---- public ------------------------------------------------------------------
 
     def add(self, gray: np.ndarray, time: float, kept: bool = True) -> None:
+        """Track ``gray`` and take the frame (:meth:`observe`, then :meth:`add_observation`)."""
+        self.add_observation(self.observe(gray, time, kept))
+
+    def observe(self, gray: np.ndarray, time: float, kept: bool = True) -> Observation:
+        """Track ``gray``: the first half of :meth:`add`, which reads and changes only the tracker
+        (and the IMU rotation's origin), so a thread of its own can run it ahead of the state
+        machine (``feeder``); observations must be added in the order they were made."""
         if gray.shape != (self.cam.height, self.cam.width):
             raise ValueError(f"VO frame {gray.shape} does not match the camera {self.cam.height}x{self.cam.width}")
         R_imu = None
@@ -195,17 +214,21 @@ class VisualOdometry:
                 if self.R0_imu_inv is None:
                     self.R0_imu_inv = R.T
                 R_imu = self.R0_imu_inv @ R
-        last = self.frames[-1].R_imu if self.frames else None
+        last, self._last_R_imu = self._last_R_imu, R_imu
         ids, pts = self.tracker.track(gray, None if R_imu is None or last is None else R_imu.T @ last, kept)
         xn = self.cam.normalise(pts)
-        fr = _Frame(float(time), ids, xn, R_imu, segment=self.segment, index=len(self.frames))
-        if self.tracker.edges:
-            fr.normals = self._normalised_normals(pts, xn, self.tracker.normals)
+        normals = self._normalised_normals(pts, xn, self.tracker.normals) if self.tracker.edges else None
+        return Observation(float(time), ids, xn, normals, R_imu)
+
+    def add_observation(self, obs: Observation) -> None:
+        """Take the next tracked frame: pose it, and refine and let go of what froze."""
+        fr = _Frame(obs.time, obs.ids, obs.xn, obs.R_imu, segment=self.segment, index=len(self.frames),
+                    normals=obs.normals)
         self.frames.append(fr)
         try:
             self._step(fr)
         except cv2.error as err:  # a degenerate configuration inside OpenCV: treat as a failure
-            log.debug("VO frame at %.3f s: %s", time, err)
+            log.debug("VO frame at %.3f s: %s", fr.time, err)
             self._fail(fr)
         self._settle()
 

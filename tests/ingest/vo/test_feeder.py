@@ -12,7 +12,7 @@ from threadpoolctl import threadpool_info
 
 from playful.ingest import IngestConfig, ingest
 from playful.ingest import catalog as cat
-from playful.ingest.vo.feeder import VOFeeder
+from playful.ingest.vo.feeder import QUEUE_OBSERVATIONS, VOFeeder
 from tests.ingest.helpers import play_video
 
 
@@ -22,8 +22,8 @@ def video(tmp_path_factory):
 
 
 def vo_threads() -> list[threading.Thread]:
-    """The feeder's thread and the refinement's (``playful-ba_0``)."""
-    return [t for t in threading.enumerate() if t.name == "playful-vo" or t.name.startswith("playful-ba")]
+    """The feeder's threads (``playful-vo-track``, ``playful-vo``) and the refinement's (``playful-ba_0``)."""
+    return [t for t in threading.enumerate() if t.name.startswith(("playful-vo", "playful-ba"))]
 
 
 def ingest_poses(video, out, monkeypatch, threaded: bool, imu: bool) -> dict:
@@ -56,35 +56,48 @@ def test_a_10_bit_video_is_fed_the_same_way(tmp_path, monkeypatch):
 
 
 class _FailingVO:
-    """Stands in for VisualOdometry: takes two frames, then fails like a bad frame would."""
+    """Stands in for VisualOdometry: takes two frames, then fails like a bad frame would, in its
+    tracking (``observe``) or in its state machine (``add_observation``)."""
 
     class tracker:
         @staticmethod
         def wants(kept):
             return True
 
-    def __init__(self):
-        self.seen = []
+    def __init__(self, where: str):
+        self.where, self.tracked, self.seen, self.closed = where, [], [], False
 
-    def add(self, gray, time, kept):
-        if len(self.seen) == 2:
+    def observe(self, gray, time, kept):
+        if self.where == "tracking" and len(self.tracked) == 2:
             raise ValueError("VO frame (48, 64) does not match the camera 240x320")
+        self.tracked.append(time)
+        return time
+
+    def add_observation(self, time):
+        if self.where == "state machine" and len(self.seen) == 2:
+            raise ValueError("no map: the state machine fell over")
         self.seen.append(time)
 
     def close(self):
         self.closed = True
 
 
-def test_an_error_on_the_vo_thread_reaches_the_decoder_and_the_thread_ends():
+@pytest.mark.parametrize("where,message", [("tracking", "does not match the camera"),
+                                           ("state machine", "state machine fell over")])
+def test_an_error_on_a_vo_thread_reaches_the_decoder_and_the_threads_end(where, message):
     frame = av.VideoFrame.from_ndarray(np.zeros((48, 64, 3), np.uint8), format="rgb24").reformat(format="yuv420p")
-    vo = _FailingVO()
+    vo = _FailingVO(where)
     feeder = VOFeeder(vo, (64, 48), None, "vo", threaded=True)
-    with pytest.raises(ValueError, match="does not match the camera"):
+    with pytest.raises(ValueError, match=message):
         for i in range(50):  # the error surfaces a few frames later, or at the latest in poses()
             feeder(frame, i / 10, True)
         feeder.poses(np.arange(50) / 10)
     feeder.close()
-    assert vo.seen == [0.0, 0.1] and vo.closed and not vo_threads()
+    assert vo.closed and not vo_threads()
+    if where == "tracking":  # what was tracked before may or may not have been posed: it is lost anyway
+        assert vo.tracked == [0.0, 0.1] and vo.seen == [0.0, 0.1][:len(vo.seen)]
+    else:  # after the error, tracking stopped too: it only drained what the queues held
+        assert vo.seen == [0.0, 0.1] and len(vo.tracked) <= 3 + QUEUE_OBSERVATIONS + 1
 
 
 @pytest.mark.parametrize("imu", [True, False])
