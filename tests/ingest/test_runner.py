@@ -232,13 +232,22 @@ def test_sigkill_at_any_moment_then_rerun_gives_the_uninterrupted_catalog(tmp_pa
     subprocess.run(command + ["--out", str(tmp_path / "reference")], check=True)
     full = time.perf_counter() - start
     killed = tmp_path / "killed"
+    done = lambda: len(list((killed / cat.STATE_DIR).glob("*.json")))  # noqa: E731
     done_after_kill = []
-    for fraction in (0.3, 0.45, 0.6, 0.75, 0.9):
+    # at moments through the run, and (so that some kill lands mid-run on a machine of any speed)
+    # just after a recording is written
+    for fraction, after_one_more in ((0.3, False), (None, True), (0.6, False), (None, True), (0.9, False)):
+        before = done()
         proc = subprocess.Popen(command + ["--out", str(killed)])
-        time.sleep(full * fraction)
+        if after_one_more:
+            deadline = time.perf_counter() + 5 * full
+            while proc.poll() is None and done() == before and time.perf_counter() < deadline:
+                time.sleep(0.005)
+        else:
+            time.sleep(full * fraction)
         proc.send_signal(signal.SIGKILL)
         proc.wait()
-        done_after_kill.append(len(list((killed / cat.STATE_DIR).glob("*.json"))))
+        done_after_kill.append(done())
     assert any(0 < n < 4 for n in done_after_kill), f"no kill landed mid-run: {done_after_kill}"
     subprocess.run(command + ["--out", str(killed)], check=True)
     assert catalog_content(killed) == catalog_content(tmp_path / "reference")
