@@ -126,19 +126,19 @@ class Capture:
 @contextmanager
 def recording_vo_input(into: list):
     """Record every frame a ``VOFeeder`` is offered as ``(camera, options, (grey, time, kept), IMU rotation)``."""
-    original = VOFeeder._add
+    original = VOFeeder._observe  # every offered frame passes here, in order, before the tracker's pacing
 
-    def add(self, frame, time, kept):
+    def observe(self, frame, time, kept):
         gray = frame if isinstance(frame, np.ndarray) else self._grey(frame)
         into.append((self.vo.cam, self.vo.opt, (gray.copy(), float(time), kept),
                      None if self.vo.imu is None else self.vo.imu(float(time))))
         return original(self, gray, time, kept)
 
-    VOFeeder._add = add
+    VOFeeder._observe = observe
     try:
         yield
     finally:
-        VOFeeder._add = original
+        VOFeeder._observe = original
 
 
 def capture(video: Path, kind: str, set_seed: int, tmp: Path, vo_fps: float = VO_FPS_NO_IMU) -> Capture:
