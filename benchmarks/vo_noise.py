@@ -72,6 +72,10 @@ most 10 deg:
     30 fps, 8-10 (holdout)    6        34.2 -> 38.0 (6 -> 5)   24.8 -> 21.7 (1 -> 2)
 
 It costs time: the no-IMU ingest of max-heromode.mp4 went from 1.49x to 1.96x the plain one.
+Tracking on a thread of its own, the two bundle adjustments no longer waiting for each other,
+and cheaper block sums (poses unchanged: these tables, with and without IMU, to the step) then
+took it from 2.4-2.8x to 1.9-2.2x in the same runs (a busier machine than the 1.96x), and the
+replays' VO CPU from 29.9 to 26.0 ms per kept frame.
 """
 
 from __future__ import annotations

@@ -13,9 +13,9 @@ frames let their tracks go once their window has taken its observations
 A window starts from the landmarks as tracking had triangulated them when it was
 taken, or as the window before left them (the same points seen by the poses both
 hold): a landmark tracking triangulates again afterwards does not change it.
-Windows are adjusted one at a time, in order, from what is taken in the tracking
-thread at a fixed point of the recording, so the result does not depend on the
-threads' timing.
+Windows are adjusted one at a time, in order, from what is taken in the state
+machine's thread at a fixed point of the recording, so the result does not depend
+on the threads' timing.
 
 Landmarks are keyed by map: a track triangulated again by a later map of the
 segment is another point (the maps' coordinates agree only as well as the
@@ -27,7 +27,7 @@ the observations the first left more than ``BA_GATE_PX`` off.
 
 Tracking's own local adjustment (``VisualOdometry._local_adjust``) builds its
 windows with :func:`observed_window` and adjusts them with :func:`adjust_window`,
-in the tracking thread.
+in the thread that runs the state machine.
 """
 
 from __future__ import annotations
@@ -126,7 +126,7 @@ class Refinement:
         done = [fut for fut in self._running if fut.done()]
         self._running = [fut for fut in self._running if fut not in done]
         for fut in done:
-            fut.result()  # a window that failed raises here, in the tracking thread
+            fut.result()  # a window that failed raises here, in the state machine's thread
 
     @property
     def released(self) -> int:
