@@ -179,7 +179,7 @@ class _GroupSums:
         self.group, self.size, self._bins = np.asarray(group, np.int64), size, {}
 
     def __call__(self, rows: np.ndarray) -> np.ndarray:
-        width = rows[0].size if len(rows) else int(np.prod(rows.shape[1:]))
+        width = int(np.prod(rows.shape[1:]))
         if width not in self._bins:  # one bin per (group, entry), filled in observation order
             self._bins[width] = (self.group[:, None] * width + np.arange(width)).ravel()
         out = np.bincount(self._bins[width], rows.ravel(), minlength=self.size * width)

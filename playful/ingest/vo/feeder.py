@@ -30,7 +30,7 @@ from playful.ingest.decode import VideoInfo, output_size, quarter_turns
 from playful.ingest.discover import Recording
 from playful.ingest.poses import FramePoses
 from playful.ingest.vo.imu import image_orientation, imu_rotation_source
-from playful.ingest.vo.odometry import VisualOdometry, VOOptions
+from playful.ingest.vo.odometry import Observation, VisualOdometry, VOOptions
 
 log = logging.getLogger("playful.ingest")
 
@@ -141,7 +141,7 @@ class VOFeeder:
                 thread.join()
             self._threads = []
 
-    def _observe(self, frame, time: float, kept: bool):
+    def _observe(self, frame, time: float, kept: bool) -> Observation | None:
         """The frame tracked, or None where the tracker does not want it."""
         if not self.vo.tracker.wants(kept):
             return None

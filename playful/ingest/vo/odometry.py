@@ -148,7 +148,9 @@ class _Anchor:
 
 
 class VisualOdometry:
-    """Feed grayscale frames in time order with :meth:`add`; :meth:`finish` gives the track."""
+    """Feed grayscale frames in time order with :meth:`add`; :meth:`finish` gives the track.
+
+    Without IMU it holds numpy's BLAS at one thread until :meth:`finish` or :meth:`close`."""
 
     def __init__(self, camera, options: VOOptions = VOOptions(),
                  imu_rotation: Callable[[float], np.ndarray | None] | None = None):
