@@ -44,6 +44,7 @@ import shutil
 import sys
 import tempfile
 import time
+from contextlib import contextmanager
 from pathlib import Path
 
 import numpy as np
@@ -148,6 +149,38 @@ def folder_with(video: Path, folder: Path) -> Path:
     return folder
 
 
+@contextmanager
+def cpu_by_thread():
+    """CPU seconds of each of the ingest's threads while inside: the decoder (this thread), the VO's
+    tracking and state machine (``VOFeeder``) and the refinement's windows."""
+    from playful.ingest.vo.feeder import VOFeeder
+    from playful.ingest.vo.refine import Refinement
+
+    cpu = {"decoder": 0.0, "tracking": 0.0, "state machine": 0.0, "refinement": 0.0}
+    patched = [(VOFeeder, "_track", "tracking"), (VOFeeder, "_pose", "state machine"),
+               (Refinement, "_adjust", "refinement")]
+    originals = [getattr(owner, name) for owner, name, _ in patched]
+
+    def timed(method, key):
+        def run(*args):
+            start = time.thread_time()
+            try:
+                return method(*args)
+            finally:
+                cpu[key] += time.thread_time() - start
+        return run
+
+    for (owner, name, key), method in zip(patched, originals):
+        setattr(owner, name, timed(method, key))
+    start = time.thread_time()
+    try:
+        yield cpu
+    finally:
+        cpu["decoder"] = time.thread_time() - start
+        for (owner, name, _), method in zip(patched, originals):
+            setattr(owner, name, method)
+
+
 def real_file(tmp: Path, path: Path, about: str) -> None:
     """A real GoPro file (no translation truth): VO rotation deltas without IMU against the IMU
     rotation VO uses with it (CORI x IORI on stabilised video, else CORI, else integrated GYRO),
@@ -160,8 +193,11 @@ def real_file(tmp: Path, path: Path, about: str) -> None:
         return
     videos = folder_with(path, tmp / "real")
     print(f"\nreal file {path.name} ({about}; no --calib: the GoPro Wide approximation)")
-    t_none, c_none = run_ingest(videos, tmp / "real_none", poses="none")[2:]
-    runs = {imu: run_ingest(videos, tmp / f"real_{imu}", poses="vo", vo_imu=imu) for imu in (False, True)}
+    nones = [run_ingest(videos, tmp / "real_none", poses="none")[2:] for _ in range(2)]  # the first warms up
+    t_none, c_none = min(t for t, _ in nones), min(c for _, c in nones)
+    with cpu_by_thread() as cpu:
+        runs = {False: run_ingest(videos, tmp / "real_False", poses="vo", vo_imu=False)}
+    runs[True] = run_ingest(videos, tmp / "real_True", poses="vo", vo_imu=True)
     with_imu = runs[True][1]
     rows = lambda fr: np.array([r if r is not None else [np.nan] * 3 for r in fr["rot_delta"][:-1]])  # noqa: E731
     refs = {f"IMU rotation ({runs[True][0]['pose_source']})": rows(with_imu)}
@@ -169,11 +205,13 @@ def real_file(tmp: Path, path: Path, about: str) -> None:
     if joined is not None and joined.orientation is not None:
         cori = quat_to_matrix(sample(joined.orientation, np.array(with_imu["time"]), quat_slerp, width=4))
         refs["CORI alone"] = _deltas(cori)
-    for imu, (_, fr, el, cpu) in runs.items():
+    for imu, (_, fr, el, cpu_s) in runs.items():
         ok = np.array(fr["action_valid"], bool)[:-1]
         print(f"  VO {'with' if imu else 'without'} IMU: {ok.sum()} valid steps of {len(ok)}, pose_valid "
               f"{100 * np.mean(fr['pose_valid']):.0f} %, ingest {el:.2f} s vs {t_none:.2f} s without VO "
-              f"= {el / t_none:.2f}x (CPU {cpu / c_none:.2f}x)")
+              f"= {el / t_none:.2f}x (CPU {cpu_s / c_none:.2f}x)")
+    print("  CPU by thread, ingest without IMU: " + ", ".join(f"{k} {v:.2f} s" for k, v in cpu.items())
+          + f" (wall {runs[False][2]:.2f} s: where the sum nears twice the wall, two cores are full)")
     vo_d = rows(runs[False][1])
     for name, ref in refs.items():
         ok = np.isfinite(vo_d).all(1) & np.isfinite(ref).all(1)
@@ -292,7 +330,9 @@ def main() -> None:
     ap.add_argument("--video-fps", type=float, default=10.0,
                     help="frame rate of the synthetic recordings made (a camera's 30: VO then tracks a subset)")
     ap.add_argument("--speed-files", type=Path, nargs="*",
-                    default=[Path(tempfile.gettempdir()) / "playful-bench" / "h264-1080p-180f.mp4"])
+                    default=sorted((Path(tempfile.gettempdir()) / "playful-bench").glob("h264-1080p-*.mp4"))[:1]
+                    or [Path(tempfile.gettempdir()) / "playful-bench" / "h264-1080p-360f.mp4"],
+                    help="other videos to time (default: benchmarks/ingest.py's cached 1080p H.264 one)")
     args = ap.parse_args()
     tmp = Path(tempfile.mkdtemp(prefix="playful-vo-"))
     root = args.videos or tmp / "videos"
