@@ -44,9 +44,9 @@ def test_bundle_adjustment_recovers_perturbed_poses_and_points():
         bundle_adjust(R0, C0, X0, cam[twice], pt[twice], obs[twice], free, f=160.0)
 
 
-def test_points_without_observations_and_poses_without_free_ones_stay():
-    """A second pass drops observations: a point left with none keeps its place, and a problem where
-    only the gauge pose sees anything returns the input."""
+def test_a_point_left_without_observations_keeps_its_place():
+    """A second pass drops observations: a point left with none keeps its place (its block sums are
+    empty) while the poses and the other points are adjusted."""
     rng = np.random.default_rng(1)
     n, m = 5, 30
     X = rng.uniform([-2, -1, 3], [2, 1, 6], (m, 3))
@@ -57,9 +57,13 @@ def test_points_without_observations_and_poses_without_free_ones_stay():
     obs = np.concatenate([project(R[i], C[i], X)[0] for i in range(n)])
     free = np.r_[False, np.ones(n - 1, bool)]
     X0 = X + rng.normal(0, 0.02, (m, 3))
-    _, Cb, Xb, err = bundle_adjust(R, C + 0.01, X0, cam[seen], pt[seen], obs[seen], free, f=160.0)
+    C0 = C.copy()
+    C0[1:] += 0.01
+    problem = (R, C0, X0, cam[seen], pt[seen], obs[seen], free)
+    *_, before = bundle_adjust(*problem, f=160.0, iterations=0)
+    _, Cb, Xb, err = bundle_adjust(*problem, f=160.0)
     assert np.array_equal(Xb[7], X0[7]) and np.isfinite(Xb).all() and len(err) == seen.sum()
-    assert np.median(err) < 0.05
+    assert np.median(before) > 0.5 and np.median(err) < 0.1 * np.median(before)
 
 
 def test_block_sums_add_in_observation_order_as_a_loop_does():
