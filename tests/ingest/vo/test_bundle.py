@@ -1,10 +1,11 @@
-"""bundle_adjust on constructed problems: noise-free views of a random scene, a track that jumps;
-its block sums against a plain loop."""
+"""bundle_adjust on constructed problems: noise-free views of a random scene, a track that jumps, a
+long window of short tracks (the banded Schur product); its block sums against a plain loop."""
 
 import numpy as np
 import pytest
 
-from playful.ingest.vo.bundle import _GroupSums, bundle_adjust, rotvec_to_matrix
+from playful.ingest.vo import bundle
+from playful.ingest.vo.bundle import _bands, _GroupSums, _RunSums, bundle_adjust, rotvec_to_matrix
 from playful.ingest.vo.solvers import project
 
 
@@ -67,8 +68,9 @@ def test_a_point_left_without_observations_keeps_its_place():
 
 
 def test_block_sums_add_in_observation_order_as_a_loop_does():
-    """The per-point and per-pose sums are those of a plain loop to the bit (a group's rows in the
-    order they come, as the sparse product before them summed), empty groups included."""
+    """The per-point sums are those of a plain loop to the bit (a group's rows in the order they come),
+    empty groups included; the per-pose sums of rows that come in runs (a window's observations
+    are in camera order) equal them but for rounding."""
     rng = np.random.default_rng(2)
     group = rng.integers(0, 40, 3000)
     group[group == 13] = 12  # group 13 gets nothing, nor does 40
@@ -77,10 +79,64 @@ def test_block_sums_add_in_observation_order_as_a_loop_does():
     sums = _GroupSums(group, 41)
     assert np.array_equal(sums(rows), loop) and not loop[13].any() and not loop[40].any()
     assert np.array_equal(sums(rows[:, 0, :3]), _loop(group, rows[:, 0, :3], 41))  # another width
-    # the order matters to the bit: np.add.reduceat over the grouped rows sums otherwise
     order = np.argsort(group, kind="stable")
-    starts = np.r_[0, np.flatnonzero(np.diff(group[order])) + 1]
-    assert not np.array_equal(np.add.reduceat(rows[order], starts), loop[np.unique(group)])
+    runs = _RunSums(group[order], 41)(rows[order])
+    assert np.allclose(runs, loop, rtol=1e-12, atol=1e-9) and not runs[13].any() and not runs[40].any()
+    assert np.allclose(_RunSums(group[order], 41)(rows[order][:, :, 3:]), loop[:, :, 3:], rtol=1e-12, atol=1e-9)
+
+
+def _short_tracks(rng, n=40, m=300, life=(4, 14), far=20):
+    """A sideways walk of n poses past m points, each seen by a run of ``life`` poses, and ``far``
+    distant points seen by all: the shape of the refinement's 60-pose windows."""
+    C = np.stack([np.linspace(0, 4.0, n), 0.05 * np.sin(np.arange(n)), np.zeros(n)], axis=1)
+    R = rotvec_to_matrix(np.stack([np.zeros(n), 0.02 * np.cos(np.arange(n) / 3), np.zeros(n)], axis=1))
+    start = rng.integers(-5, n, m)
+    length = rng.integers(*life, m)
+    X = np.concatenate([np.stack([C[np.clip(start + length // 2, 0, n - 1), 0] + rng.uniform(-1, 1, m),
+                                  rng.uniform(-1, 1, m), rng.uniform(3, 6, m)], axis=1),
+                        np.stack([rng.uniform(-20, 24, far), rng.uniform(-5, 5, far), np.full(far, 60.0)], axis=1)])
+    first = np.r_[np.clip(start, 0, n - 1), np.zeros(far, int)]
+    last = np.r_[np.clip(start + length, 0, n - 1), np.full(far, n - 1)]
+    cam, pt = (a.ravel() for a in np.meshgrid(np.arange(n), np.arange(len(X)), indexing="ij"))
+    seen = (cam >= first[pt]) & (cam <= last[pt])
+    cam, pt = cam[seen], pt[seen]
+    obs = np.stack([project(R[c], C[c], X[p:p + 1])[0][0] for c, p in zip(cam, pt)])
+    return R, C, X, cam, pt, obs
+
+
+def test_the_banded_schur_product_takes_every_pose_pair_that_shares_a_point(monkeypatch):
+    """Every pair of poses that sees a point lies in a band with that point's column (so the banded
+    product is the dense one); on short tracks the bands cover well under the dense product; and
+    the adjustment banded equals it dense but for rounding, in camera order or any other."""
+    rng = np.random.default_rng(3)
+    R, C, X, cam, pt, obs = _short_tracks(rng)
+    n, m = len(R), len(X)
+    col, order, bands = _bands(cam, pt, n, m)
+    assert np.array_equal(np.sort(order), np.arange(m)) and np.array_equal(col[order], np.arange(m))
+    for p in range(m):
+        seers = cam[pt == p]
+        lo, hi = 6 * seers.min(), 6 * seers.max() + 6
+        assert any(r0 <= lo and hi <= r1 and q0 <= 3 * col[p] < q1 for r0, r1, q0, q1 in bands), p
+    flops = sum((r1 - r0) ** 2 * (q1 - q0) for r0, r1, q0, q1 in bands)
+    assert flops < 0.5 * (6 * n) ** 2 * (3 * m)
+
+    free = np.r_[False, False, np.ones(n - 2, bool)]
+    R0 = R @ rotvec_to_matrix(rng.normal(0, 0.003, (n, 3)))
+    C0 = C + rng.normal(0, 0.01, (n, 3))
+    R0[~free], C0[~free] = R[~free], C[~free]
+    X0 = X + rng.normal(0, 0.02, X.shape)
+    problem = (R0, C0, X0, cam, pt, obs, free)
+    banded = bundle_adjust(*problem, f=160.0)
+    monkeypatch.setattr(bundle, "BAND_MIN_POSES", 10 ** 6)
+    dense = bundle_adjust(*problem, f=160.0)
+    shuffle = rng.permutation(len(cam))  # pose sums by bins, not runs
+    shuffled = bundle_adjust(R0, C0, X0, cam[shuffle], pt[shuffle], obs[shuffle], free, f=160.0)
+    for a, b in zip(banded[:3], dense[:3]):
+        assert np.allclose(a, b, rtol=0, atol=1e-9)
+    for a, b in zip(banded[:3], shuffled[:3]):
+        assert np.allclose(a, b, rtol=0, atol=1e-9)
+    assert np.allclose(banded[3][shuffle], shuffled[3], atol=1e-9)
+    assert np.abs(banded[1] - C).max() < 2e-3 and np.median(banded[3]) < 0.05
 
 
 def _loop(group, rows, size):
