@@ -7,6 +7,8 @@ Thresholds ``thr`` are in normalised units (pixels / focal length).
 
 from __future__ import annotations
 
+import functools
+
 import cv2
 import numpy as np
 
@@ -51,11 +53,28 @@ def _draws(n: int, seed: int) -> np.random.Generator:
     return np.random.default_rng(n if seed == 0 else [seed, n])
 
 
+@functools.lru_cache(maxsize=4096)
+def _pairs(n: int, seed: int, count: int) -> np.ndarray:
+    """``count`` index pairs of ``n`` points: the first draws of ``_draws(n, seed)`` (read-only).
+    Kept, since a generator costs 0.2-0.3 ms to make, more than the hypotheses it draws, and the
+    same counts come back frame after frame."""
+    pairs = _draws(n, seed).integers(0, n, size=(count, 2))
+    pairs.flags.writeable = False
+    return pairs
+
+
 def draw_order(n: int, seed: int) -> np.ndarray | None:
     """The order to hand ``n`` points to OpenCV's RANSAC and USAC, whose draws no seed reaches (they
     sample by index from a fixed state): None (as given) at seed 0, else a permutation, so that
     another seed makes them draw other samples too."""
-    return None if seed == 0 else _draws(n, seed).permutation(n)
+    return None if seed == 0 else _order(n, seed)
+
+
+@functools.lru_cache(maxsize=4096)
+def _order(n: int, seed: int) -> np.ndarray:
+    order = _draws(n, seed).permutation(n)
+    order.flags.writeable = False
+    return order
 
 
 def ordered(order: np.ndarray | None, *arrays) -> tuple:
@@ -74,8 +93,7 @@ def translation_known_rotation(x1, x2, R21, thr: float, seed: int = 0):
     n = len(a)
     if n < 2:
         return None, np.zeros(n, bool)
-    rng = _draws(n, seed)
-    pairs = rng.integers(0, n, size=(RANSAC_ITERS * 2, 2))
+    pairs = _pairs(n, seed, RANSAC_ITERS * 2)
     pairs = pairs[pairs[:, 0] != pairs[:, 1]]
     ts = np.cross(a[pairs[:, 0]], a[pairs[:, 1]])
     nt = np.linalg.norm(ts, axis=1)
@@ -133,9 +151,8 @@ def centre_known_rotation(R_wc, X, x, thr: float, seed: int = 0):
         r = np.sqrt(d[:, 0] ** 2 + d[:, 1] ** 2)
         return np.where(Z[:, 2] > 0, r, np.inf), Z[:, 2]
 
-    rng = _draws(n, seed)
     # all hypotheses at once: two points, four equations, normal equations of 3 unknowns
-    pairs = np.sort(rng.integers(0, n, size=(RANSAC_ITERS, 2)), axis=1)
+    pairs = np.sort(_pairs(n, seed, RANSAC_ITERS), axis=1)
     pairs = pairs[pairs[:, 0] != pairs[:, 1]]
     if not len(pairs):
         return None, np.zeros(n, bool)
