@@ -30,6 +30,10 @@ Last, VO's memory as a recording goes on: what it holds per tracked frame (the p
 only while a frame may still change or wait for the refinement's window) against one frame's
 tracks, which keeping them all would add.
 
+The real files are 10 s clips: their last refinement windows run after decoding, on one
+core. ``max-heromode.mp4``'s video 4 times over (remuxed, no telemetry) shows the ratio a
+longer recording has.
+
 Targets (issue 4): median <= 3 deg with IMU, <= 5 without; p90 <= 10; < 5 % invalid;
 scale median <= 0.2. Then, on the real files ``../shared/fixtures/gopro/max-heromode.mp4``
 and ``karma.mp4`` (no translation truth), VO rotation deltas without IMU against
@@ -233,6 +237,42 @@ def real_file(tmp: Path, path: Path, about: str) -> None:
               f" p90 {np.percentile(ang, 90):.1f} over {both.sum()} steps with both norms > 0.05")
 
 
+def looped(path: Path, times: int, out: Path) -> Path:
+    """``path``'s video stream remuxed ``times`` times in a row (timestamps shifted; no telemetry):
+    a longer recording, for the ingest ratio without the fixed tail a 10 s clip pays."""
+    import av
+
+    with av.open(str(path)) as src:
+        stream = src.streams.video[0]
+        packets = [p for p in src.demux(stream) if p.dts is not None]
+        step = packets[1].pts - packets[0].pts if len(packets) > 1 else 1
+        span = max(p.pts for p in packets) - min(p.pts for p in packets) + step
+        out.parent.mkdir(parents=True, exist_ok=True)
+        with av.open(str(out), "w") as dst:
+            copy = dst.add_stream_from_template(stream)
+            for i in range(times):
+                for p in packets:
+                    q = av.Packet(bytes(p))
+                    q.pts, q.dts, q.duration = p.pts + i * span, p.dts + i * span, p.duration
+                    q.time_base, q.is_keyframe, q.stream = stream.time_base, p.is_keyframe, copy
+                    dst.mux(q)
+    return out
+
+
+def long_recording(tmp: Path, path: Path, times: int = 4) -> None:
+    """The no-IMU ingest ratio of ``path`` ``times`` times over: in a 10 s clip the last refinement
+    windows (a segment's last waits for its end) run after decoding on one core; a longer recording
+    adjusts them while it decodes, and pays that tail once."""
+    if not path.is_file():
+        return
+    video = looped(path, times, tmp / "long" / path.stem / f"{path.stem}-x{times}.mp4")
+    nones = [run_ingest(video.parent, tmp / "long_none", poses="none")[2:] for _ in range(2)]
+    t_none, c_none = min(t for t, _ in nones), min(c for _, c in nones)
+    row, _, el, cpu_s = run_ingest(video.parent, tmp / "long_vo", poses="vo", vo_imu=False)
+    print(f"  {path.name} {times} times over ({row['poses_valid']} of {row['frames_kept']} kept frames posed), VO without IMU: ingest {el:.2f} s vs "
+          f"{t_none:.2f} s = {el / t_none:.2f}x (CPU {cpu_s / c_none:.2f}x)")
+
+
 def speed(files: list[Path], tmp: Path) -> None:
     """Ingest time with and without VO on other files (default: benchmarks/ingest.py's cached 1080p30 video)."""
     for f in files:
@@ -359,6 +399,10 @@ def main() -> None:
                   + " | " + " ".join(f"{i:4.1f}" for _, i in rows))
     for name, about in REAL_FILES.items():
         real_file(tmp, FIXTURES / name, about)
+    # (not karma.mp4: after each jump back its map restarts as slowly as at the start, over a far
+    # landscape, and half its frames go unposed, so its ratio says little about a longer flight)
+    print("\na longer recording: max-heromode.mp4's video remuxed 4 times in a row (no telemetry)")
+    long_recording(tmp, FIXTURES / "max-heromode.mp4")
     speed(args.speed_files, tmp)
     memory(sorted((set_folder(root, args.seeds[0], args.seeds) / "play").rglob("GX01*.MP4"))[0])
     shutil.rmtree(tmp, ignore_errors=True)
