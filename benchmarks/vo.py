@@ -44,6 +44,7 @@ the HERO5), and against CORI alone where there is one.
 from __future__ import annotations
 
 import argparse
+import json
 import shutil
 import sys
 import tempfile
@@ -51,6 +52,7 @@ import time
 from contextlib import contextmanager
 from pathlib import Path
 
+import av
 import numpy as np
 import pyarrow.parquet as pq
 
@@ -61,6 +63,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 from playful.geometry import matrix_to_rotvec, pose_from_tq, quat_to_matrix  # noqa: E402
 from playful.ingest import IngestConfig, ingest  # noqa: E402
 from playful.ingest import catalog as cat  # noqa: E402
+from playful.ingest.calibration import approximate_camera  # noqa: E402
 from playful.ingest.poses import poses_at  # noqa: E402
 from playful.ingest.trajectories import read_trajectory  # noqa: E402
 from playful.ingest.vo.metrics import pose_metrics  # noqa: E402
@@ -240,8 +243,6 @@ def real_file(tmp: Path, path: Path, about: str) -> None:
 def looped(path: Path, times: int, out: Path) -> Path:
     """``path``'s video stream remuxed ``times`` times in a row (timestamps shifted; no telemetry):
     a longer recording, for the ingest ratio without the fixed tail a 10 s clip pays."""
-    import av
-
     with av.open(str(path)) as src:
         stream = src.streams.video[0]
         packets = [p for p in src.demux(stream) if p.dts is not None]
@@ -266,6 +267,12 @@ def long_recording(tmp: Path, path: Path, times: int = 4) -> None:
     if not path.is_file():
         return
     video = looped(path, times, tmp / "long" / path.stem / f"{path.stem}-x{times}.mp4")
+    # the remux has no gpmd track: give it the lens the clip gets (the GoPro Wide approximation)
+    with av.open(str(path)) as src:
+        w, h = src.streams.video[0].width, src.streams.video[0].height
+    cam = approximate_camera(w, h, gopro=True)
+    video.with_name(video.stem + ".intrinsics.json").write_text(json.dumps(
+        {"width": w, "height": h, "model": cam.model, "camera_matrix": cam.K.tolist(), "dist_coeffs": cam.dist.tolist()}))
     nones = [run_ingest(video.parent, tmp / "long_none", poses="none")[2:] for _ in range(2)]
     t_none, c_none = min(t for t, _ in nones), min(c for _, c in nones)
     row, _, el, cpu_s = run_ingest(video.parent, tmp / "long_vo", poses="vo", vo_imu=False)
