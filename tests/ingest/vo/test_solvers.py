@@ -6,7 +6,8 @@ import numpy as np
 import pytest
 
 from playful.geometry import matrix_to_rotvec, rotvec_to_matrix
-from playful.ingest.vo.solvers import centre_known_rotation, draw_order, in_order, pnp, translation_known_rotation
+from playful.ingest.vo.solvers import (_draws, _pairs, centre_known_rotation, draw_order, in_order, pnp,
+                                      translation_known_rotation)
 
 PX = 1.0 / 160.0  # one pixel in normalised units at a 160 px focal length
 
@@ -68,6 +69,18 @@ def test_draw_order_keeps_seed_zero_and_puts_masks_back():
     mask = np.arange(50) % 3 == 0
     np.testing.assert_array_equal(in_order(mask[order], order), mask)  # what OpenCV saw, put back
     np.testing.assert_array_equal(in_order(mask, None), mask)
+
+
+def test_kept_draws_are_a_new_generators_and_cannot_be_changed():
+    """The RANSAC pairs and orders are kept per (count, seed): the same draws as a generator made
+    afresh (so the poses of earlier releases stay), and read-only, so no caller changes them."""
+    for n, seed in ((40, 0), (40, 2), (7, 0)):
+        np.testing.assert_array_equal(_pairs(n, seed, 128), _draws(n, seed).integers(0, n, size=(128, 2)))
+    np.testing.assert_array_equal(draw_order(40, 2), _draws(40, 2).permutation(40))
+    with pytest.raises(ValueError):
+        _pairs(40, 0, 128)[0, 0] = 1
+    with pytest.raises(ValueError):
+        draw_order(40, 2)[0] = 1
 
 
 @pytest.mark.parametrize("seed", [0, 1, 5])
