@@ -76,9 +76,11 @@ Tracking on a thread of its own, the two bundle adjustments no longer waiting fo
 and cheaper block sums (poses unchanged: these tables, with and without IMU, to the step) then
 took it from 2.4-2.8x to 1.9-2.2x in the same runs (a busier machine than the 1.96x), and the
 replays' VO CPU from 29.9 to 26.0 ms per kept frame. The bundle adjustment's blocks from one
-product and its Schur product by bands (session 14: the same method, other rounding) took that
-to 23.8, with play 80.0 -> 77.9 bad steps and push 10.1 -> 10.1 (10 fps sets 1-7, 8 draws), and
-on sets 8-10 play 38.8 -> 38.4, push 20.5 -> 22.0 (8 draws): within the spread.
+product and its Schur product by bands (session 14: the same method, other rounding) moved the
+bad steps within the spread: play 80.0 -> 77.9 and push 10.1 -> 10.1 (10 fps sets 1-7, 8 draws),
+play 38.8 -> 38.4 and push 20.5 -> 22.0 (sets 8-10, 8 draws). The CPU figure here is only
+comparable between runs made close together: this machine's speed drifts by a third over hours.
+Compare CPU by replaying one feed with both checkouts, alternating (max-heromode.mp4's: 0.87x).
 """
 
 from __future__ import annotations
