@@ -219,11 +219,11 @@ def observed_window(frames: list, maps: list, points: dict, held: int, min_point
     for m, t in points:
         if m in slot:
             tracks[slot[m]].append(t)
-    tracks = [np.array(ts, np.int64) for ts in tracks]
+    tracks = [np.sort(np.array(ts, np.int64)) for ts in tracks]
     cam, key, rows = [], [], []
     for c, (f, fmaps) in enumerate(zip(frames, maps)):
         for m in fmaps:
-            j = np.flatnonzero(np.isin(f.ids, tracks[slot[m]]))
+            j = np.flatnonzero(_member(f.ids, tracks[slot[m]]))
             cam.append(np.full(len(j), c))
             key.append(f.ids[j] * len(order) + slot[m])  # one integer per (map, track id)
             rows.append((f, j))
@@ -245,6 +245,13 @@ def observed_window(frames: list, maps: list, points: dict, held: int, min_point
     _, at, pt = np.unique(pt, return_index=True, return_inverse=True)
     keys = [(order[int(q) % len(order)], int(q) // len(order)) for q in key[at]]
     return Window(list(frames), cam, pt, obs, normals, keys, np.array([points[k] for k in keys]), held)
+
+
+def _member(ids: np.ndarray, known: np.ndarray) -> np.ndarray:
+    """``np.isin(ids, known)`` for a sorted ``known``: a binary search, not the sort ``isin`` does
+    at every call (a window makes one call per frame and map)."""
+    at = np.minimum(np.searchsorted(known, ids), max(len(known) - 1, 0))
+    return known[at] == ids if len(known) else np.zeros(len(ids), bool)
 
 
 def adjust_window(w: Window, X: np.ndarray, focal: float, min_points: int):

@@ -206,3 +206,12 @@ def test_a_landmark_triangulated_again_after_its_window_was_taken_does_not_chang
     streamed(frames, points, threaded=True, changed=moved)
     np.testing.assert_array_equal(poses(frames[:60])[1], poses(same[:60])[1])
     assert not np.array_equal(poses(frames[60:])[1], poses(same[60:])[1])  # the later windows took them
+
+
+def test_window_membership_is_isin_on_sorted_ids():
+    """observed_window's binary-search membership gives np.isin's mask, empty id lists included."""
+    rng = np.random.default_rng(5)
+    for _ in range(500):
+        ids = rng.integers(0, 300, rng.integers(0, 40))
+        known = np.unique(rng.integers(0, 300, rng.integers(0, 60)))
+        np.testing.assert_array_equal(refine._member(ids, known), np.isin(ids, known))
