@@ -241,8 +241,9 @@ def real_file(tmp: Path, path: Path, about: str) -> None:
 
 
 def looped(path: Path, times: int, out: Path) -> Path:
-    """``path``'s video stream remuxed ``times`` times in a row (timestamps shifted; no telemetry):
-    a longer recording, for the ingest ratio without the fixed tail a 10 s clip pays."""
+    """``path``'s video stream remuxed ``times`` times in a row (timestamps shifted): a longer
+    recording, for the ingest ratio without the fixed tail a 10 s clip pays. The remux has no gpmd
+    track, so it gets the clip's lens as an intrinsics sidecar (the GoPro Wide approximation)."""
     with av.open(str(path)) as src:
         stream = src.streams.video[0]
         packets = [p for p in src.demux(stream) if p.dts is not None]
@@ -257,6 +258,10 @@ def looped(path: Path, times: int, out: Path) -> Path:
                     q.pts, q.dts, q.duration = p.pts + i * span, p.dts + i * span, p.duration
                     q.time_base, q.is_keyframe, q.stream = stream.time_base, p.is_keyframe, copy
                     dst.mux(q)
+        cam = approximate_camera(stream.width, stream.height, gopro=True)
+    out.with_name(out.stem + ".intrinsics.json").write_text(json.dumps(
+        {"width": cam.width, "height": cam.height, "model": cam.model, "camera_matrix": cam.K.tolist(),
+         "dist_coeffs": cam.dist.tolist()}))
     return out
 
 
@@ -267,17 +272,11 @@ def long_recording(tmp: Path, path: Path, times: int = 4) -> None:
     if not path.is_file():
         return
     video = looped(path, times, tmp / "long" / path.stem / f"{path.stem}-x{times}.mp4")
-    # the remux has no gpmd track: give it the lens the clip gets (the GoPro Wide approximation)
-    with av.open(str(path)) as src:
-        w, h = src.streams.video[0].width, src.streams.video[0].height
-    cam = approximate_camera(w, h, gopro=True)
-    video.with_name(video.stem + ".intrinsics.json").write_text(json.dumps(
-        {"width": w, "height": h, "model": cam.model, "camera_matrix": cam.K.tolist(), "dist_coeffs": cam.dist.tolist()}))
     nones = [run_ingest(video.parent, tmp / "long_none", poses="none")[2:] for _ in range(2)]
     t_none, c_none = min(t for t, _ in nones), min(c for _, c in nones)
     row, _, el, cpu_s = run_ingest(video.parent, tmp / "long_vo", poses="vo", vo_imu=False)
-    print(f"  {path.name} {times} times over ({row['poses_valid']} of {row['frames_kept']} kept frames posed), VO without IMU: ingest {el:.2f} s vs "
-          f"{t_none:.2f} s = {el / t_none:.2f}x (CPU {cpu_s / c_none:.2f}x)")
+    print(f"  {path.name} {times} times over ({row['poses_valid']} of {row['frames_kept']} kept frames posed), "
+          f"VO without IMU: ingest {el:.2f} s vs {t_none:.2f} s = {el / t_none:.2f}x (CPU {cpu_s / c_none:.2f}x)")
 
 
 def speed(files: list[Path], tmp: Path) -> None:

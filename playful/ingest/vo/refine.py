@@ -250,8 +250,9 @@ def observed_window(frames: list, maps: list, points: dict, held: int, min_point
 def _member(ids: np.ndarray, known: np.ndarray) -> np.ndarray:
     """``np.isin(ids, known)`` for a sorted ``known``: a binary search, not the sort ``isin`` does
     at every call (a window makes one call per frame and map)."""
-    at = np.minimum(np.searchsorted(known, ids), max(len(known) - 1, 0))
-    return known[at] == ids if len(known) else np.zeros(len(ids), bool)
+    if not len(known):
+        return np.zeros(len(ids), bool)
+    return known[np.minimum(np.searchsorted(known, ids), len(known) - 1)] == ids
 
 
 def adjust_window(w: Window, X: np.ndarray, focal: float, min_points: int):
