@@ -30,6 +30,12 @@ Last, VO's memory as a recording goes on: what it holds per tracked frame (the p
 only while a frame may still change or wait for the refinement's window) against one frame's
 tracks, which keeping them all would add.
 
+Without IMU the bundle adjustments run in numba's kernels (``vo.bundle_kernels``); on
+the real files the no-IMU ingest is also timed with them in numpy (as where numba cannot
+be used), the change's baseline in the same run. numba's import and the kernels' load
+(about half a second, once per process) are paid before anything is timed; the script's
+first line says how long they took.
+
 The real files are 10 s clips: their last refinement windows run after decoding, on one
 core. ``max-heromode.mp4``'s video 4 times over (remuxed, no telemetry) shows the ratio a
 longer recording has.
@@ -188,6 +194,32 @@ def cpu_by_thread():
             setattr(owner, name, method)
 
 
+@contextmanager
+def numpy_bundle_adjustment():
+    """Inside, bundle adjustments run in numpy, as where numba cannot be imported; yields whether the
+    compiled kernels are what runs outside (else there is nothing to compare)."""
+    from playful.ingest.vo import bundle
+
+    kernels = bundle._kernels()
+    bundle._KERNEL_MODULE = None
+    try:
+        yield kernels is not None
+    finally:
+        bundle._KERNEL_MODULE = kernels
+
+
+def bundle_kernels() -> None:
+    """Which bundle adjustment runs, loaded before anything is timed (numba's import and the cached
+    kernels' load happen once per process: the first vision-only ingest of a ``play ingest`` pays them)."""
+    from playful.ingest.vo import bundle
+
+    t0 = time.perf_counter()
+    kernels = bundle._kernels()
+    took = time.perf_counter() - t0
+    print(f"bundle adjustment: {'numba kernels' if kernels else 'numpy (numba cannot be used)'}, "
+          f"loaded in {took:.2f} s (once per process; the first run after an install also compiles them)\n")
+
+
 def real_file(tmp: Path, path: Path, about: str) -> None:
     """A real GoPro file (no translation truth): VO rotation deltas without IMU against the IMU
     rotation VO uses with it (CORI x IORI on stabilised video, else CORI, else integrated GYRO),
@@ -205,6 +237,8 @@ def real_file(tmp: Path, path: Path, about: str) -> None:
     with cpu_by_thread() as cpu:
         runs = {False: run_ingest(videos, tmp / "real_False", poses="vo", vo_imu=False)}
     runs[True] = run_ingest(videos, tmp / "real_True", poses="vo", vo_imu=True)
+    with numpy_bundle_adjustment() as kernels:
+        numpy_run = run_ingest(videos, tmp / "real_numpy", poses="vo", vo_imu=False) if kernels else None
     with_imu = runs[True][1]
     rows = lambda fr: np.array([r if r is not None else [np.nan] * 3 for r in fr["rot_delta"][:-1]])  # noqa: E731
     refs = {f"IMU rotation ({runs[True][0]['pose_source']})": rows(with_imu)}
@@ -217,6 +251,9 @@ def real_file(tmp: Path, path: Path, about: str) -> None:
         print(f"  VO {'with' if imu else 'without'} IMU: {ok.sum()} valid steps of {len(ok)}, pose_valid "
               f"{100 * np.mean(fr['pose_valid']):.0f} %, ingest {el:.2f} s vs {t_none:.2f} s without VO "
               f"= {el / t_none:.2f}x (CPU {cpu_s / c_none:.2f}x)")
+    if numpy_run is not None:  # the baseline of the compiled kernels, in the same run
+        print(f"  VO without IMU, bundle adjustment in numpy (no numba): ingest {numpy_run[2]:.2f} s = "
+              f"{numpy_run[2] / t_none:.2f}x (CPU {numpy_run[3] / c_none:.2f}x)")
     print("  CPU by thread, ingest without IMU: " + ", ".join(f"{k} {v:.2f} s" for k, v in cpu.items())
           + f" (wall {runs[False][2]:.2f} s: where the sum nears twice the wall, two cores are full)")
     vo_d = rows(runs[False][1])
@@ -382,6 +419,7 @@ def main() -> None:
     args = ap.parse_args()
     tmp = Path(tempfile.mkdtemp(prefix="playful-vo-"))
     root = args.videos or tmp / "videos"
+    bundle_kernels()
     every: tuple[dict, dict] = ({}, {})
     per_seed: dict = {}  # (kind, imu) -> [(p90, invalid %) per seed]
     for seed in args.seeds:

@@ -13,23 +13,33 @@ each accepted step; the points are eliminated (Schur complement of their 3x3
 blocks), leaving a dense system in the free poses.
 
 Where the time goes, and why it is written so: the per-observation blocks are
-tiny (2 x 6) and numpy's cost is per call, so one batched product gives them all
-(the centre's step is taken with the sign that makes its Jacobian the point's).
-The pose-point coupling is a dense (6 poses x 3 points) matrix: for the VO's
-windows (at most ``refine.BA_WINDOW`` poses, a few hundred points) BLAS forms the
-Schur complement faster than a ``scipy.sparse`` product, and on the long windows
-it takes only the band of pose pairs that share points (``_bands``). The block
-sums are ``np.bincount`` s and ``np.add.reduceat`` s: no scipy, whose import
+tiny (2 x 6), so numpy's cost is per call, not per flop. They are formed in numba's
+compiled kernels (``bundle_kernels``: one loop over the observations, the GIL
+released), or, where numba cannot be imported, in numpy (``_NumpyBlocks``: one
+batched product gives them all; the centre's step is taken with the sign that makes
+its Jacobian the point's). Both give the same adjustment but for rounding. The
+pose-point coupling is a dense (6 poses x 3 points) matrix: for the VO's windows (at
+most ``refine.BA_WINDOW`` poses, a few hundred points) BLAS forms the Schur
+complement faster than a ``scipy.sparse`` product, and on the long windows it takes
+only the band of pose pairs that share points (``_bands``). No scipy, whose import
 alone cost a third of a second of each no-IMU ingest. (``scipy.optimize.least_squares``
 with LSMR converged too slowly on these problems; its sparse direct solve on the
-full system was slower.) On the captured windows of ``max-heromode.mp4`` this takes
-0.82x (tracking's 20-pose windows) and 0.72x (the refinement's 60) the time of the
-separate products and the full dense Schur product it replaced.
+full system was slower.) On the
+captured windows of ``max-heromode.mp4`` the kernels take 0.34x (tracking's 20-pose
+windows: 2.6 ms against 7.5) and 0.49x (the refinement's 60: 30 ms against 62) the
+numpy path's time; what is left is mostly the Schur product and the solve. Without
+IMU that made the ingest of the GoPro fixtures about 0.8x as long.
 """
 
 from __future__ import annotations
 
+import importlib
+import logging
+import threading
+
 import numpy as np
+
+log = logging.getLogger("playful.ingest.vo")
 
 __all__ = ["bundle_adjust", "rotvec_to_matrix"]
 
@@ -51,7 +61,8 @@ def rotvec_to_matrix(w: np.ndarray) -> np.ndarray:
 def bundle_adjust(R: np.ndarray, C: np.ndarray, X: np.ndarray, cam: np.ndarray, pt: np.ndarray,
                   obs: np.ndarray, free: np.ndarray, f: float, huber_px: float = 1.0,
                   iterations: int = 5, normals: np.ndarray | None = None,
-                  along: float = 0.1) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+                  along: float = 0.1, compiled: bool | None = None
+                  ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """Refine (n, 3, 3) rotations R, (n, 3) centres C of the poses where ``free`` and all (m, 3)
     points X from observations ``obs[k]`` (normalised) of point ``pt[k]`` in camera ``cam[k]``.
 
@@ -62,104 +73,53 @@ def bundle_adjust(R: np.ndarray, C: np.ndarray, X: np.ndarray, cam: np.ndarray, 
     Poses not free fix the gauge (at least one must be fixed; the scale is left where the
     damped steps keep it). A camera observes a point at most once. At most ``iterations``
     accepted steps. Observations in camera order (the VO's windows) sum their pose blocks by
-    runs; any order works. Returns (R, C, X, per-observation pixel error, whitened as the edge
-    normals say).
+    runs; any order works. ``compiled``: the per-observation work in numba's kernels
+    (``bundle_kernels``; the same method, to rounding), else in numpy; None: where numba can be
+    imported. Returns (R, C, X, per-observation pixel error, whitened as the edge normals say).
     """
     n, m, k = len(R), len(X), len(obs)
-    if k and np.bincount(np.asarray(cam, np.int64) * m + pt, minlength=n * m).max() > 1:
+    cam, pt = np.ascontiguousarray(cam, np.int64), np.ascontiguousarray(pt, np.int64)
+    if k and np.bincount(cam * m + pt, minlength=n * m).max() > 1:
         raise ValueError("bundle adjustment: a camera observes a point more than once")
+    R, C, X = (np.ascontiguousarray(a, np.float64) for a in (R, C, X))
     fi = np.flatnonzero(free)
     slot = np.full(n, -1)
     slot[fi] = np.arange(len(fi))
     nf = len(fi)
     cs = slot[cam]  # pose slot of each observation (-1: fixed)
+    # the dense (6 nf, 3 m) pose-point coupling, its columns in ``order``, and the bands of the
+    # Schur product (``_bands``); in a short window every pose pair shares points
     ho = np.flatnonzero(cs >= 0)
-    if len(ho) and ho[-1] - ho[0] + 1 == len(ho):
-        ho = slice(int(ho[0]), int(ho[-1]) + 1)  # held poses' observations first or last: a view, no copy
-
-    # the whitening of the edge observations' residuals (the others' is the identity)
-    on_edge = np.flatnonzero(np.any(normals != 0, axis=1)) if normals is not None else np.zeros(0, int)
-    if len(on_edge):
-        ne = normals[on_edge]
-        L = along * np.eye(2) + (1 - along) * (ne[:, :, None] * ne[:, None, :])
+    if nf < BAND_MIN_POSES:
+        col, order, bands = np.arange(m), np.arange(m), [(0, 6 * nf, 0, 3 * m)]
+    else:
+        col, order, bands = _bands(cs[ho], pt[ho], nf, m)
+    use = _kernels() if compiled is None else (_kernels(required=True) if compiled else None)
+    blocks = (_CompiledBlocks(use, cam, pt, obs, normals, along, f, huber_px, cs, col, nf, m) if use is not None
+              else _NumpyBlocks(cam, pt, obs, normals, along, f, huber_px, cs, ho, col, nf, m))
 
     def moved(step):
         """The poses and points after ``step`` (free poses' rotation vectors, minus their centres'
         steps, the points'): the centre's Jacobian is then the point's, and every block is a block of
-        one product (see below)."""
+        one product (``_NumpyBlocks.linearise``)."""
         w, c = step[:3 * nf].reshape(nf, 3), step[3 * nf:6 * nf].reshape(nf, 3)
         Rn, Cn = R.copy(), C.copy()
         Rn[fi] = R[fi] @ rotvec_to_matrix(w)
         Cn[fi] = C[fi] - c
         return Rn, Cn, X + step[6 * nf:].reshape(m, 3)
 
-    def residuals(R, C, X):
-        """(k, 2) pixel residuals and the camera-frame points they come from (for the Jacobian there)."""
-        Rk = R[cam]
-        Y = np.einsum("kji,kj->ki", Rk, X[pt] - C[cam])  # R_cw (X - C)
-        z = np.maximum(Y[:, 2], 1e-6)  # behind the camera: a large, finite residual
-        r = (Y[:, :2] / z[:, None] - obs) * f
-        if len(on_edge):
-            r[on_edge] = np.einsum("kij,kj->ki", L, r[on_edge])
-        return r, (Rk, Y, z)
-
-    def jacobian(Rk, Y, z):
-        """(k, 2, 6) per-observation Jacobian [Jw | Jx]: of the pose's rotation vector w, and of the
-        point (and of minus the pose's centre)."""
-        # d projection / d Y (pixels) is [[a, 0, b0], [0, a, b1]]: written out, not as (k, 2, 3) products
-        a, b = (f / z)[:, None], -f * Y[:, :2] / (z ** 2)[:, None]
-        G = np.empty((k, 2, 6))
-        # d/dw of R_wc exp([w]): dY/dw = [Y]x, whose rows are (0, -Y2, Y1), (Y2, 0, -Y0), (-Y1, Y0, 0)
-        G[:, 0, 0], G[:, 0, 1], G[:, 0, 2] = -b[:, 0] * Y[:, 1], a[:, 0] * -Y[:, 2] + b[:, 0] * Y[:, 0], a[:, 0] * Y[:, 1]
-        G[:, 1, 0], G[:, 1, 1], G[:, 1, 2] = a[:, 0] * Y[:, 2] - b[:, 1] * Y[:, 1], b[:, 1] * Y[:, 0], -a[:, 0] * Y[:, 0]
-        G[:, 0, 3:] = a * Rk[:, :, 0] + b[:, :1] * Rk[:, :, 2]  # d/dX = P R_cw
-        G[:, 1, 3:] = a * Rk[:, :, 1] + b[:, 1:] * Rk[:, :, 2]
-        if len(on_edge):
-            G[on_edge] = L @ G[on_edge]
-        return G
-
-    def cost(r):  # Huber, on each observation's pixel error
-        e = np.linalg.norm(r, axis=1)
-        return float(np.sum(np.where(e <= huber_px, 0.5 * e ** 2, huber_px * (e - 0.5 * huber_px))))
-
     # Levenberg-Marquardt, iteratively reweighted for Huber; the points are eliminated (Schur
     # complement, 3x3 blocks), leaving a dense system of the free poses' 6 parameters each.
     # Each accepted step moves R, C, X, so the parameters are always zero where the system is formed
-    r, at_point = residuals(R, C, X)
-    c0 = cost(r)
+    c0, point = blocks.evaluate(R, C, X)
     lam = 1e-3
-    to_point, to_pose = _GroupSums(pt, m), _pose_sums(cs[ho], nf)
-    # the dense (6 nf, 3 m) pose-point coupling, its columns in ``order``, and the bands of the
-    # Schur product (``_bands``); in a short window every pose pair shares points
-    if nf < BAND_MIN_POSES:
-        col, order, bands = np.arange(m), np.arange(m), [(0, 6 * nf, 0, 3 * m)]
-    else:
-        col, order, bands = _bands(cs[ho], pt[ho], nf, m)
-    # where each observation's (6, 3) pose-point block lands in the coupling
-    at = ((6 * cs[ho][:, None, None] + np.arange(6)[None, :, None]) * (3 * m)
-          + 3 * col[pt[ho]][:, None, None] + np.arange(3)[None, None, :]).ravel()
     bi = (6 * np.arange(nf)[:, None, None] + np.arange(6)[None, :, None]).repeat(6, axis=2)
     for _ in range(iterations):
-        G = jacobian(*at_point)
-        e = np.linalg.norm(r, axis=1)
-        wt = np.where(e <= huber_px, 1.0, huber_px / np.maximum(e, 1e-12))[:, None, None]
-        # one product holds every block: Q = G^T w [G | r] is the pose's (6, 6) block and gradient,
-        # its last three rows the point's, and its columns 3-5 the pose-point coupling
-        Q = np.transpose(G, (0, 2, 1)) @ (wt * np.concatenate([G, r[:, :, None]], axis=2))  # (k, 6, 7)
-        V = to_point(Q[:, 3:, 3:6]).reshape(m, 3, 3)
-        gl = to_point(Q[:, 3:, 6])
-        U = to_pose(Q[ho, :, :6])
-        gp = to_pose(Q[ho, :, 6])
-        Wk = Q[ho, :, 3:6]  # (h, 6, 3) pose-point coupling of each observation
-        Wd = np.zeros((6 * nf, 3 * m))
-        Wd.reshape(-1)[at] = Wk.ravel()
+        U, gp, V, gl, Wd = blocks.linearise(point)
         dU = np.einsum("nii->ni", U)
-        dV = np.einsum("mii->mi", V)
         improved = False
         for _ in range(6):
-            Vi = np.linalg.inv(V + (lam * np.maximum(dV, 1e-9))[:, :, None] * np.eye(3) + 1e-9 * np.eye(3))
-            WVi = np.zeros((6 * nf, 3 * m))
-            WVi.reshape(-1)[at] = (Wk @ Vi[pt[ho]]).ravel()
+            Vi, WVi = blocks.coupling_times_inverse(V, lam)
             S = np.zeros((6 * nf, 6 * nf))
             for r0, r1, q0, q1 in bands:  # (dsyrk on W chol(V^-1) was no faster, nor a Cholesky solve below)
                 S[r0:r1, r0:r1] -= WVi[r0:r1, q0:q1] @ Wd[r0:r1, q0:q1].T
@@ -177,10 +137,9 @@ def bundle_adjust(R: np.ndarray, C: np.ndarray, X: np.ndarray, cam: np.ndarray, 
                 lam *= 10
                 continue
             moved_to = moved(step)
-            r1, at1 = residuals(*moved_to)
-            c1 = cost(r1)
+            c1, point1 = blocks.evaluate(*moved_to)
             if c1 < c0:
-                (R, C, X), r, at_point, improved = moved_to, r1, at1, True  # re-linearised here
+                (R, C, X), point, improved = moved_to, point1, True  # re-linearised here
                 lam = max(lam / 3, 1e-6)
                 rel = (c0 - c1) / max(c0, 1e-12)
                 c0 = c1
@@ -188,7 +147,154 @@ def bundle_adjust(R: np.ndarray, C: np.ndarray, X: np.ndarray, cam: np.ndarray, 
             lam *= 10
         if not improved or rel < 1e-4:
             break
-    return R, C, X, np.linalg.norm(r, axis=1)
+    return R, C, X, blocks.error(point)
+
+
+_UNSET = object()
+_KERNEL_MODULE = _UNSET
+_KERNEL_LOCK = threading.Lock()
+
+
+def _kernels(required: bool = False):
+    """The compiled kernels (``bundle_kernels``), or None where numba cannot be imported, compile or
+    cache them (then the numpy path runs, and a vision-only ingest takes about 1.25x as long; said
+    once); ``required``: raise instead."""
+    global _KERNEL_MODULE
+    if _KERNEL_MODULE is not _UNSET and not (required and _KERNEL_MODULE is None):
+        return _KERNEL_MODULE
+    with _KERNEL_LOCK:  # tracking and the refinement's thread may be first at once: one import, one warning
+        if _KERNEL_MODULE is not _UNSET and not (required and _KERNEL_MODULE is None):
+            return _KERNEL_MODULE
+        try:
+            kernels = importlib.import_module("playful.ingest.vo.bundle_kernels")
+            kernels.check()  # the first use compiles them (seconds, once: cached beside the module)
+        except Exception as err:  # noqa: BLE001 - no numba, one that refuses this numpy, a read-only cache
+            if required:
+                raise
+            log.warning("numba's kernels cannot be used (%s: %s): the bundle adjustment runs in numpy, which "
+                        "makes a vision-only ingest about 1.25x as long", type(err).__name__, err)
+            kernels = None
+        _KERNEL_MODULE = kernels
+    return _KERNEL_MODULE
+
+
+class _NumpyBlocks:
+    """The per-observation work in numpy: every block of the normal equations from one batched
+    product (the tiny 2 x 6 blocks make numpy's cost per call, not per flop)."""
+
+    def __init__(self, cam, pt, obs, normals, along, f, huber, cs, ho, col, nf, m):
+        self.cam, self.pt, self.obs, self.f, self.huber, self.nf, self.m = cam, pt, obs, f, huber, nf, m
+        self.ho = ho
+        if len(ho) and ho[-1] - ho[0] + 1 == len(ho):
+            self.ho = slice(int(ho[0]), int(ho[-1]) + 1)  # held poses' observations first or last: a view, no copy
+        # the whitening of the edge observations' residuals (the others' is the identity)
+        self.on_edge = np.flatnonzero(np.any(normals != 0, axis=1)) if normals is not None else np.zeros(0, int)
+        if len(self.on_edge):
+            ne = normals[self.on_edge]
+            self.L = along * np.eye(2) + (1 - along) * (ne[:, :, None] * ne[:, None, :])
+        self.to_point, self.to_pose = _GroupSums(pt, m), _pose_sums(cs[self.ho], nf)
+        self.ptho = pt[self.ho]
+        # where each observation's (6, 3) pose-point block lands in the coupling
+        self.at = ((6 * cs[self.ho][:, None, None] + np.arange(6)[None, :, None]) * (3 * m)
+                   + 3 * col[self.ptho][:, None, None] + np.arange(3)[None, None, :]).ravel()
+
+    def evaluate(self, R, C, X):
+        """(cost, the point's residuals and what the Jacobian there needs)."""
+        r, at_point = self._residuals(R, C, X)
+        e = np.linalg.norm(r, axis=1)  # Huber, on each observation's pixel error
+        h = self.huber
+        return float(np.sum(np.where(e <= h, 0.5 * e ** 2, h * (e - 0.5 * h)))), (r, at_point)
+
+    def error(self, point):
+        return np.linalg.norm(point[0], axis=1)
+
+    def _residuals(self, R, C, X):
+        """(k, 2) pixel residuals and the camera-frame points they come from (for the Jacobian there)."""
+        Rk = R[self.cam]
+        Y = np.einsum("kji,kj->ki", Rk, X[self.pt] - C[self.cam])  # R_cw (X - C)
+        z = np.maximum(Y[:, 2], 1e-6)  # behind the camera: a large, finite residual
+        r = (Y[:, :2] / z[:, None] - self.obs) * self.f
+        if len(self.on_edge):
+            r[self.on_edge] = np.einsum("kij,kj->ki", self.L, r[self.on_edge])
+        return r, (Rk, Y, z)
+
+    def _jacobian(self, Rk, Y, z):
+        """(k, 2, 6) per-observation Jacobian [Jw | Jx]: of the pose's rotation vector w, and of the
+        point (and of minus the pose's centre)."""
+        f = self.f
+        # d projection / d Y (pixels) is [[a, 0, b0], [0, a, b1]]: written out, not as (k, 2, 3) products
+        a, b = (f / z)[:, None], -f * Y[:, :2] / (z ** 2)[:, None]
+        G = np.empty((len(z), 2, 6))
+        # d/dw of R_wc exp([w]): dY/dw = [Y]x, whose rows are (0, -Y2, Y1), (Y2, 0, -Y0), (-Y1, Y0, 0)
+        G[:, 0, 0], G[:, 0, 1], G[:, 0, 2] = -b[:, 0] * Y[:, 1], a[:, 0] * -Y[:, 2] + b[:, 0] * Y[:, 0], a[:, 0] * Y[:, 1]
+        G[:, 1, 0], G[:, 1, 1], G[:, 1, 2] = a[:, 0] * Y[:, 2] - b[:, 1] * Y[:, 1], b[:, 1] * Y[:, 0], -a[:, 0] * Y[:, 0]
+        G[:, 0, 3:] = a * Rk[:, :, 0] + b[:, :1] * Rk[:, :, 2]  # d/dX = P R_cw
+        G[:, 1, 3:] = a * Rk[:, :, 1] + b[:, 1:] * Rk[:, :, 2]
+        if len(self.on_edge):
+            G[self.on_edge] = self.L @ G[self.on_edge]
+        return G
+
+    def linearise(self, point):
+        """U, gp (free poses), V, gl (points) and the dense coupling Wd of the reweighted system."""
+        r, at_point = point
+        nf, m, ho = self.nf, self.m, self.ho
+        G = self._jacobian(*at_point)
+        e = np.linalg.norm(r, axis=1)
+        wt = np.where(e <= self.huber, 1.0, self.huber / np.maximum(e, 1e-12))[:, None, None]
+        # one product holds every block: Q = G^T w [G | r] is the pose's (6, 6) block and gradient,
+        # its last three rows the point's, and its columns 3-5 the pose-point coupling
+        Q = np.transpose(G, (0, 2, 1)) @ (wt * np.concatenate([G, r[:, :, None]], axis=2))  # (k, 6, 7)
+        V = self.to_point(Q[:, 3:, 3:6]).reshape(m, 3, 3)
+        gl = self.to_point(Q[:, 3:, 6])
+        U = self.to_pose(Q[ho, :, :6])
+        gp = self.to_pose(Q[ho, :, 6])
+        self.Wk = Q[ho, :, 3:6]  # (h, 6, 3) pose-point coupling of each observation
+        Wd = np.zeros((6 * nf, 3 * m))
+        Wd.reshape(-1)[self.at] = self.Wk.ravel()
+        self.dV = np.einsum("mii->mi", V)
+        return U, gp, V, gl, Wd
+
+    def coupling_times_inverse(self, V, lam):
+        """The points' damped inverse blocks Vi, and Wd blockdiag(Vi)."""
+        Vi = np.linalg.inv(V + (lam * np.maximum(self.dV, 1e-9))[:, :, None] * np.eye(3) + 1e-9 * np.eye(3))
+        WVi = np.zeros((6 * self.nf, 3 * self.m))
+        WVi.reshape(-1)[self.at] = (self.Wk @ Vi[self.ptho]).ravel()
+        return Vi, WVi
+
+
+class _CompiledBlocks:
+    """The same per-observation work in numba's kernels (``bundle_kernels``), into buffers kept for
+    the whole adjustment."""
+
+    def __init__(self, kernels, cam, pt, obs, normals, along, f, huber, cs, col, nf, m):
+        k = len(cam)
+        self.K, self.cam, self.pt = kernels, cam, pt
+        self.cs, self.col = np.ascontiguousarray(cs, np.int64), np.ascontiguousarray(col, np.int64)
+        self.obs = np.ascontiguousarray(obs, np.float64)
+        self.normals = np.zeros((k, 2)) if normals is None else np.ascontiguousarray(normals, np.float64)
+        self.along, self.f, self.huber = float(along), float(f), float(huber)
+        self.U, self.gp = np.empty((nf, 6, 6)), np.empty((nf, 6))
+        self.V, self.gl, self.Vi = np.empty((m, 3, 3)), np.empty((m, 3)), np.empty((m, 3, 3))
+        self.Wd, self.WVi = np.empty((6 * nf, 3 * m)), np.empty((6 * nf, 3 * m))
+
+    def evaluate(self, R, C, X):
+        err = np.empty(len(self.cam))
+        c = self.K.cost(R, C, X, self.cam, self.pt, self.obs, self.normals, self.along, self.f, self.huber, err)
+        return c, (R, C, X, err)
+
+    def error(self, point):
+        return point[3]
+
+    def linearise(self, point):
+        R, C, X, _ = point
+        self.K.linearise(R, C, X, self.cam, self.pt, self.obs, self.normals, self.along, self.f, self.huber,
+                         self.cs, self.col, self.U, self.gp, self.V, self.gl, self.Wd)
+        return self.U, self.gp, self.V, self.gl, self.Wd
+
+    def coupling_times_inverse(self, V, lam):
+        self.K.damped_inverse(V, lam, self.Vi)
+        self.K.coupling_times_inverse(self.Wd, self.Vi, self.cs, self.pt, self.col, self.WVi)
+        return self.Vi, self.WVi
 
 
 def _bands(cs: np.ndarray, pt: np.ndarray, nf: int, m: int):

@@ -1,5 +1,9 @@
 """bundle_adjust on constructed problems: noise-free views of a random scene, a track that jumps, a
-long window of short tracks (the banded Schur product); its block sums against a plain loop."""
+long window of short tracks (the banded Schur product); its block sums against a plain loop; the
+compiled kernels against the numpy path, and the numpy path where numba cannot be imported."""
+
+import logging
+import sys
 
 import numpy as np
 import pytest
@@ -13,9 +17,11 @@ def angle_deg(R):
     return np.degrees(np.arccos(np.clip((np.trace(R, axis1=1, axis2=2) - 1) / 2, -1, 1)))
 
 
-def test_bundle_adjustment_recovers_perturbed_poses_and_points():
+@pytest.mark.parametrize("compiled", [True, False])
+def test_bundle_adjustment_recovers_perturbed_poses_and_points(compiled):
     """Noise-free views of a random scene: perturbed poses and points return to the truth (two poses
-    fixed: the gauge, scale included); a track that jumps about (8 px) is left with its error."""
+    fixed: the gauge, scale included); a track that jumps about (8 px) is left with its error. In
+    numba's kernels and in numpy."""
     rng = np.random.default_rng(0)
     n, m = 8, 60
     X = rng.uniform([-2, -1, 3], [2, 1, 6], (m, 3))
@@ -32,7 +38,7 @@ def test_bundle_adjustment_recovers_perturbed_poses_and_points():
     C0 = C + rng.normal(0, 0.02, (n, 3))
     R0[~free], C0[~free] = R[~free], C[~free]
     X0 = X + rng.normal(0, 0.05, (m, 3))
-    Rb, Cb, Xb, err = bundle_adjust(R0, C0, X0, cam, pt, obs, free, f=160.0, iterations=10)
+    Rb, Cb, Xb, err = bundle_adjust(R0, C0, X0, cam, pt, obs, free, f=160.0, iterations=10, compiled=compiled)
     assert np.abs(Cb - C).max() < 2e-3 and angle_deg(np.einsum("nji,njk->nik", Rb, R)).max() < 0.05
     assert np.abs(Xb - X)[~np.isin(np.arange(m), 5)].max() < 0.02
     assert np.median(err[~bad]) < 0.05 and np.median(err[bad]) > 3.0
@@ -42,7 +48,7 @@ def test_bundle_adjustment_recovers_perturbed_poses_and_points():
     # the coupling matrix takes one observation per camera and point: a repeated one is refused
     twice = np.r_[np.arange(len(obs)), 0]
     with pytest.raises(ValueError, match="more than once"):
-        bundle_adjust(R0, C0, X0, cam[twice], pt[twice], obs[twice], free, f=160.0)
+        bundle_adjust(R0, C0, X0, cam[twice], pt[twice], obs[twice], free, f=160.0, compiled=compiled)
 
 
 def test_a_point_left_without_observations_keeps_its_place():
@@ -144,3 +150,87 @@ def _loop(group, rows, size):
     for g, row in zip(group, rows):
         out[g] += row
     return out
+
+
+def _edge_problem(rng, banded: bool):
+    """Noisy views with outliers (Huber's linear part), half the observations on edges, two held
+    poses, in camera order; ``banded``: a long window of short tracks (the banded Schur product)."""
+    if banded:
+        R, C, X, cam, pt, obs = _short_tracks(rng)
+    else:
+        n, m = 12, 80
+        X = rng.uniform([-2, -1, 3], [2, 1, 6], (m, 3))
+        C = np.stack([np.linspace(0, 0.6, n), 0.02 * np.sin(np.arange(n)), np.zeros(n)], axis=1)
+        R = rotvec_to_matrix(np.stack([np.zeros(n), np.linspace(0, 0.1, n), np.zeros(n)], axis=1))
+        cam, pt = (a.ravel() for a in np.meshgrid(np.arange(n), np.arange(m), indexing="ij"))
+        keep = rng.random(len(cam)) < 0.8
+        cam, pt = cam[keep], pt[keep]
+        obs = np.stack([project(R[c], C[c], X[p:p + 1])[0][0] for c, p in zip(cam, pt)])
+    n = len(R)
+    obs = obs + rng.normal(0, 0.3 / 160, obs.shape)
+    obs[rng.random(len(obs)) < 0.05] += rng.normal(0, 5 / 160, 2)
+    angle = rng.uniform(0, np.pi, len(obs))
+    normals = np.stack([np.cos(angle), np.sin(angle)], axis=1) * (rng.random(len(obs)) < 0.5)[:, None]
+    free = np.r_[False, False, np.ones(n - 2, bool)]
+    R0 = R @ rotvec_to_matrix(rng.normal(0, 0.003, (n, 3)))
+    C0 = C + rng.normal(0, 0.01, (n, 3))
+    R0[~free], C0[~free] = R[~free], C[~free]
+    return (R0, C0, X + rng.normal(0, 0.02, X.shape), cam, pt, obs, free), normals
+
+
+@pytest.mark.parametrize("banded", [False, True])
+def test_the_compiled_kernels_adjust_as_the_numpy_path_does(banded):
+    """numba's kernels do the numpy path's work per observation: on noisy problems with outliers and
+    edge observations, held poses, in camera order and shuffled, both give the same poses, points
+    and errors but for rounding; and the inputs are left as they were."""
+    rng = np.random.default_rng(4)
+    problem, normals = _edge_problem(rng, banded)
+    copies = [a.copy() for a in problem]
+    kw = dict(f=160.0, huber_px=0.5, normals=normals, along=0.1)
+    compiled = bundle_adjust(*problem, **kw, compiled=True)
+    numpy = bundle_adjust(*problem, **kw, compiled=False)
+    assert all(np.array_equal(a, b) for a, b in zip(problem, copies))
+    moved = np.abs(numpy[1] - problem[1]).max()
+    assert moved > 1e-3  # it adjusted something
+    for a, b in zip(compiled, numpy):
+        assert np.allclose(a, b, rtol=0, atol=1e-9)
+    R0, C0, X0, cam, pt, obs, free = problem
+    shuffle = rng.permutation(len(cam))
+    shuffled = bundle_adjust(R0, C0, X0, cam[shuffle], pt[shuffle], obs[shuffle], free,
+                             **{**kw, "normals": normals[shuffle]}, compiled=True)
+    for a, b in zip(shuffled[:3], numpy[:3]):
+        assert np.allclose(a, b, rtol=0, atol=1e-9)
+    assert np.allclose(shuffled[3], numpy[3][shuffle], atol=1e-9)
+    # without edge normals, and with no iteration at all: the errors where it starts
+    plain = [bundle_adjust(*problem, f=160.0, iterations=0, compiled=c)[3] for c in (True, False)]
+    assert np.allclose(*plain, rtol=1e-12, atol=1e-12) and np.median(plain[0]) > 1.0
+
+
+@pytest.mark.parametrize("failure", ["no numba", "no cache"])
+def test_without_numba_the_numpy_path_adjusts_and_says_so_once(monkeypatch, caplog, failure):
+    """Where numba cannot be imported (not installed, or one that refuses this numpy) or cannot
+    compile and cache the kernels (a read-only install and home), the adjustment runs in numpy with
+    a warning, once; asking for the kernels then raises."""
+    from playful.ingest.vo import bundle_kernels
+
+    rng = np.random.default_rng(5)
+    problem, normals = _edge_problem(rng, banded=False)
+    monkeypatch.setattr(bundle, "_KERNEL_MODULE", bundle._UNSET)
+    if failure == "no numba":
+        monkeypatch.setitem(sys.modules, "playful.ingest.vo.bundle_kernels", None)  # its import fails
+        expected = "numba's kernels cannot be used (ModuleNotFoundError: import of playful.ingest.vo.bundle_kernels"
+    else:
+        def check():
+            raise RuntimeError("cannot cache function 'cost': no locator available")
+
+        monkeypatch.setattr(bundle_kernels, "check", check)
+        expected = "numba's kernels cannot be used (RuntimeError: cannot cache function 'cost'"
+    with caplog.at_level(logging.WARNING, logger="playful.ingest.vo"):
+        first = bundle_adjust(*problem, f=160.0, normals=normals)
+        second = bundle_adjust(*problem, f=160.0, normals=normals)
+    assert len(caplog.records) == 1 and caplog.records[0].getMessage().startswith(expected)
+    numpy = bundle_adjust(*problem, f=160.0, normals=normals, compiled=False)
+    for out in (first, second):
+        assert all(np.array_equal(a, b) for a, b in zip(out, numpy))
+    with pytest.raises((ImportError, RuntimeError)):
+        bundle_adjust(*problem, f=160.0, compiled=True)
