@@ -81,6 +81,9 @@ bad steps within the spread: play 80.0 -> 77.9 and push 10.1 -> 10.1 (10 fps set
 play 38.8 -> 38.4 and push 20.5 -> 22.0 (sets 8-10, 8 draws). The CPU figure here is only
 comparable between runs made close together: this machine's speed drifts by a third over hours.
 Compare CPU by replaying one feed with both checkouts, alternating (max-heromode.mp4's: 0.87x).
+Its blocks in numba's kernels (session 15, ``bundle_kernels``: the same sums in another order)
+moved them within the spread again: play 77.9 -> 78.4 and push 10.1 -> 10.1 (1-7, 8 draws),
+38.4 -> 38.8 and 22.0 -> 20.5 (8-10, 8 draws), 83.5 -> 79.2 and 14.2 -> 14.2 (30 fps, 4 draws).
 """
 
 from __future__ import annotations
