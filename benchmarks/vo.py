@@ -24,7 +24,9 @@ recording and pooled over each kind (steps of all recordings together):
   scale fit; rotation deg per step), and the fraction of kept frames invalid;
 * ingest time with VO against without (target: at most 1.5x), wall and CPU (VO runs on a
   thread of its own, so wall time gains where a core is free; CPU time does not), here and on
-  ``--speed-files`` (default: benchmarks/ingest.py's cached 1080p30 H.264 video).
+  ``--speed-files`` (default: benchmarks/ingest.py's cached 1080p30 H.264 video). On the real
+  files each ingest is timed twice and the faster run kept (one run's wall time moves by a tenth
+  here), the baseline's too.
 
 Last, VO's memory as a recording goes on: what it holds per tracked frame (the poses; tracks
 only while a frame may still change or wait for the refinement's window) against one frame's
@@ -98,6 +100,11 @@ def run_ingest(video: Path, out: Path, **options) -> tuple[dict, dict, float, fl
     if row["status"] != "ok":
         raise SystemExit(f"{video}: {row['error']}")
     return row, pq.read_table(cat.frames_path(out, row["id"])).to_pydict(), elapsed, cpu
+
+
+def fastest(runs: list[tuple]) -> tuple:
+    """The run of ``run_ingest``'s with the least wall time (its CPU time with it)."""
+    return min(runs, key=lambda r: r[2])
 
 
 def frame_poses(frames: dict) -> tuple[np.ndarray, np.ndarray]:
@@ -234,11 +241,16 @@ def real_file(tmp: Path, path: Path, about: str) -> None:
     print(f"\nreal file {path.name} ({about}; no --calib: the GoPro Wide approximation)")
     nones = [run_ingest(videos, tmp / "real_none", poses="none")[2:] for _ in range(2)]  # the first warms up
     t_none, c_none = min(t for t, _ in nones), min(c for _, c in nones)
+    # each timed as often as the baseline, its fastest run kept: one run's wall time moves by a tenth
+    # on these machines, and the ratio's error with it
     with cpu_by_thread() as cpu:
         runs = {False: run_ingest(videos, tmp / "real_False", poses="vo", vo_imu=False)}
-    runs[True] = run_ingest(videos, tmp / "real_True", poses="vo", vo_imu=True)
+    wall_by_thread = runs[False][2]  # of the run the CPU by thread is of
+    runs[False] = fastest([runs[False], run_ingest(videos, tmp / "real_False", poses="vo", vo_imu=False)])
+    runs[True] = fastest([run_ingest(videos, tmp / "real_True", poses="vo", vo_imu=True) for _ in range(2)])
     with numpy_bundle_adjustment() as kernels:
-        numpy_run = run_ingest(videos, tmp / "real_numpy", poses="vo", vo_imu=False) if kernels else None
+        numpy_run = fastest([run_ingest(videos, tmp / "real_numpy", poses="vo", vo_imu=False)
+                             for _ in range(2)]) if kernels else None
     with_imu = runs[True][1]
     rows = lambda fr: np.array([r if r is not None else [np.nan] * 3 for r in fr["rot_delta"][:-1]])  # noqa: E731
     refs = {f"IMU rotation ({runs[True][0]['pose_source']})": rows(with_imu)}
@@ -255,7 +267,7 @@ def real_file(tmp: Path, path: Path, about: str) -> None:
         print(f"  VO without IMU, bundle adjustment in numpy (no numba): ingest {numpy_run[2]:.2f} s = "
               f"{numpy_run[2] / t_none:.2f}x (CPU {numpy_run[3] / c_none:.2f}x)")
     print("  CPU by thread, ingest without IMU: " + ", ".join(f"{k} {v:.2f} s" for k, v in cpu.items())
-          + f" (wall {runs[False][2]:.2f} s: where the sum nears twice the wall, two cores are full)")
+          + f" (wall {wall_by_thread:.2f} s: where the sum nears twice the wall, two cores are full)")
     vo_d = rows(runs[False][1])
     for name, ref in refs.items():
         ok = np.isfinite(vo_d).all(1) & np.isfinite(ref).all(1)
@@ -311,7 +323,7 @@ def long_recording(tmp: Path, path: Path, times: int = 4) -> None:
     video = looped(path, times, tmp / "long" / path.stem / f"{path.stem}-x{times}.mp4")
     nones = [run_ingest(video.parent, tmp / "long_none", poses="none")[2:] for _ in range(2)]
     t_none, c_none = min(t for t, _ in nones), min(c for _, c in nones)
-    row, _, el, cpu_s = run_ingest(video.parent, tmp / "long_vo", poses="vo", vo_imu=False)
+    row, _, el, cpu_s = fastest([run_ingest(video.parent, tmp / "long_vo", poses="vo", vo_imu=False) for _ in range(2)])
     print(f"  {path.name} {times} times over ({row['poses_valid']} of {row['frames_kept']} kept frames posed), "
           f"VO without IMU: ingest {el:.2f} s vs {t_none:.2f} s = {el / t_none:.2f}x (CPU {cpu_s / c_none:.2f}x)")
 
