@@ -32,9 +32,9 @@ Last, VO's memory as a recording goes on: what it holds per tracked frame (the p
 only while a frame may still change or wait for the refinement's window) against one frame's
 tracks, which keeping them all would add.
 
-Without IMU the bundle adjustments run in numba's kernels (``vo.bundle_kernels``); on
-the real files the no-IMU ingest is also timed with them in numpy (as where numba cannot
-be used), the change's baseline in the same run. numba's import and the kernels' load
+Without IMU the bundle adjustments and the known-rotation centre's RANSAC run in numba's
+kernels (``vo.kernels``); on the real files the no-IMU ingest is also timed with them in
+numpy (as where numba cannot be used), the kernels' baseline in the same run. numba's import and the kernels' load
 (about half a second, once per process) are paid before anything is timed; the script's
 first line says how long they took.
 
@@ -202,28 +202,28 @@ def cpu_by_thread():
 
 
 @contextmanager
-def numpy_bundle_adjustment():
-    """Inside, bundle adjustments run in numpy, as where numba cannot be imported; yields whether the
+def numpy_kernels():
+    """Inside, the VO's inner loops run in numpy, as where numba cannot be used; yields whether the
     compiled kernels are what runs outside (else there is nothing to compare)."""
-    from playful.ingest.vo import bundle
+    from playful.ingest.vo import compiled
 
-    kernels = bundle._kernels()
-    bundle._KERNEL_MODULE = None
+    kernels = compiled.kernels()
+    compiled._MODULE = None
     try:
         yield kernels is not None
     finally:
-        bundle._KERNEL_MODULE = kernels
+        compiled._MODULE = kernels
 
 
-def bundle_kernels() -> None:
-    """Which bundle adjustment runs, loaded before anything is timed (numba's import and the cached
-    kernels' load happen once per process: the first vision-only ingest of a ``play ingest`` pays them)."""
-    from playful.ingest.vo import bundle
+def load_kernels() -> None:
+    """Which inner loops run, loaded before anything is timed (numba's import and the cached kernels'
+    load happen once per process: the first vision-only ingest of a ``play ingest`` pays them)."""
+    from playful.ingest.vo import compiled
 
     t0 = time.perf_counter()
-    kernels = bundle._kernels()
+    kernels = compiled.kernels()
     took = time.perf_counter() - t0
-    print(f"bundle adjustment: {'numba kernels' if kernels else 'numpy (numba cannot be used)'}, "
+    print(f"VO inner loops: {'numba kernels' if kernels else 'numpy (numba cannot be used)'}, "
           f"loaded in {took:.2f} s (once per process; the first run after an install also compiles them)\n")
 
 
@@ -248,7 +248,7 @@ def real_file(tmp: Path, path: Path, about: str) -> None:
     wall_by_thread = runs[False][2]  # of the run the CPU by thread is of
     runs[False] = fastest([runs[False], run_ingest(videos, tmp / "real_False", poses="vo", vo_imu=False)])
     runs[True] = fastest([run_ingest(videos, tmp / "real_True", poses="vo", vo_imu=True) for _ in range(2)])
-    with numpy_bundle_adjustment() as kernels:
+    with numpy_kernels() as kernels:
         numpy_run = fastest([run_ingest(videos, tmp / "real_numpy", poses="vo", vo_imu=False)
                              for _ in range(2)]) if kernels else None
     with_imu = runs[True][1]
@@ -264,7 +264,7 @@ def real_file(tmp: Path, path: Path, about: str) -> None:
               f"{100 * np.mean(fr['pose_valid']):.0f} %, ingest {el:.2f} s vs {t_none:.2f} s without VO "
               f"= {el / t_none:.2f}x (CPU {cpu_s / c_none:.2f}x)")
     if numpy_run is not None:  # the baseline of the compiled kernels, in the same run
-        print(f"  VO without IMU, bundle adjustment in numpy (no numba): ingest {numpy_run[2]:.2f} s = "
+        print(f"  VO without IMU, its inner loops in numpy (no numba): ingest {numpy_run[2]:.2f} s = "
               f"{numpy_run[2] / t_none:.2f}x (CPU {numpy_run[3] / c_none:.2f}x)")
     print("  CPU by thread, ingest without IMU: " + ", ".join(f"{k} {v:.2f} s" for k, v in cpu.items())
           + f" (wall {wall_by_thread:.2f} s: where the sum nears twice the wall, two cores are full)")
@@ -431,7 +431,7 @@ def main() -> None:
     args = ap.parse_args()
     tmp = Path(tempfile.mkdtemp(prefix="playful-vo-"))
     root = args.videos or tmp / "videos"
-    bundle_kernels()
+    load_kernels()
     every: tuple[dict, dict] = ({}, {})
     per_seed: dict = {}  # (kind, imu) -> [(p90, invalid %) per seed]
     for seed in args.seeds:

@@ -1,4 +1,4 @@
-"""Monocular visual odometry on decoded frames (OpenCV; numba for the bundle adjustment), optionally aided by the GoPro IMU.
+"""Monocular visual odometry on decoded frames (OpenCV, and numba without IMU), optionally aided by the GoPro IMU.
 
 Pipeline, per tracked frame (grayscale, at ``VOOptions.track_size`` on the short side).
 Every kept frame is tracked; the frames between kept ones (up to ``--vo-fps``: 15 a
@@ -117,7 +117,8 @@ maximum). ``quality`` is the PnP (or two-view) inlier ratio of each frame.
 
 Modules: ``tracker`` (KLT feature tracks), ``odometry`` (the state machine),
 ``solvers`` (triangulation, RANSAC solvers), ``refine`` (the windowed refinement),
-``bundle`` (bundle adjustment; its per-observation work compiled in ``bundle_kernels``), ``imu`` (rotations from the gpmd track), ``feeder``
+``bundle`` (bundle adjustment), ``kernels`` (inner loops of those two compiled by numba, where
+``compiled`` finds it can be used), ``imu`` (rotations from the gpmd track), ``feeder``
 (frames from the decoder, tracked and posed on two threads), ``mask`` (the ``--mask`` option),
 ``metrics`` (accuracy against ground truth, for benchmarks and tests).
 Accuracy and cost: ``benchmarks/vo.py``.

@@ -14,8 +14,8 @@ blocks), leaving a dense system in the free poses.
 
 Where the time goes, and why it is written so: the per-observation blocks are
 tiny (2 x 6), so numpy's cost is per call, not per flop. They are formed in numba's
-compiled kernels (``bundle_kernels``: one loop over the observations, the GIL
-released), or, where numba cannot be imported, in numpy (``_NumpyBlocks``: one
+compiled kernels (``kernels``: one loop over the observations, the GIL released),
+or, where they cannot be used (``compiled``), in numpy (``_NumpyBlocks``: one
 batched product gives them all; the centre's step is taken with the sign that makes
 its Jacobian the point's). Both give the same adjustment but for rounding. The
 pose-point coupling is a dense (6 poses x 3 points) matrix: for the VO's windows (at
@@ -33,13 +33,9 @@ IMU that made the ingest of the GoPro fixtures about 0.8x as long.
 
 from __future__ import annotations
 
-import importlib
-import logging
-import threading
-
 import numpy as np
 
-log = logging.getLogger("playful.ingest.vo")
+from playful.ingest.vo import compiled as _compiled
 
 __all__ = ["bundle_adjust", "rotvec_to_matrix"]
 
@@ -74,8 +70,8 @@ def bundle_adjust(R: np.ndarray, C: np.ndarray, X: np.ndarray, cam: np.ndarray, 
     damped steps keep it). A camera observes a point at most once. At most ``iterations``
     accepted steps. Observations in camera order (the VO's windows) sum their pose blocks by
     runs; any order works. ``compiled``: the per-observation work in numba's kernels
-    (``bundle_kernels``; the same method, to rounding), else in numpy; None: where numba can be
-    imported. Returns (R, C, X, per-observation pixel error, whitened as the edge normals say).
+    (``kernels``; the same method, to rounding), else in numpy; None: where they can be used
+    (``compiled.kernels``). Returns (R, C, X, per-observation pixel error, whitened as the edge normals say).
     """
     n, m, k = len(R), len(X), len(obs)
     cam, pt = np.ascontiguousarray(cam, np.int64), np.ascontiguousarray(pt, np.int64)
@@ -94,7 +90,7 @@ def bundle_adjust(R: np.ndarray, C: np.ndarray, X: np.ndarray, cam: np.ndarray, 
         col, order, bands = np.arange(m), np.arange(m), [(0, 6 * nf, 0, 3 * m)]
     else:
         col, order, bands = _bands(cs[ho], pt[ho], nf, m)
-    use = _kernels() if compiled is None else (_kernels(required=True) if compiled else None)
+    use = _compiled.kernels() if compiled is None else (_compiled.kernels(required=True) if compiled else None)
     blocks = (_CompiledBlocks(use, cam, pt, obs, normals, along, f, huber_px, cs, col, nf, m) if use is not None
               else _NumpyBlocks(cam, pt, obs, normals, along, f, huber_px, cs, ho, col, nf, m))
 
@@ -148,34 +144,6 @@ def bundle_adjust(R: np.ndarray, C: np.ndarray, X: np.ndarray, cam: np.ndarray, 
         if not improved or rel < 1e-4:
             break
     return R, C, X, blocks.error(point)
-
-
-_UNSET = object()
-_KERNEL_MODULE = _UNSET
-_KERNEL_LOCK = threading.Lock()
-
-
-def _kernels(required: bool = False):
-    """The compiled kernels (``bundle_kernels``), or None where numba cannot be imported, compile or
-    cache them (then the numpy path runs, and a vision-only ingest takes about 1.25x as long; said
-    once); ``required``: raise instead."""
-    global _KERNEL_MODULE
-    if _KERNEL_MODULE is not _UNSET and not (required and _KERNEL_MODULE is None):
-        return _KERNEL_MODULE
-    with _KERNEL_LOCK:  # tracking and the refinement's thread may be first at once: one import, one warning
-        if _KERNEL_MODULE is not _UNSET and not (required and _KERNEL_MODULE is None):
-            return _KERNEL_MODULE
-        try:
-            kernels = importlib.import_module("playful.ingest.vo.bundle_kernels")
-            kernels.check()  # the first use compiles them (seconds, once: cached beside the module)
-        except Exception as err:  # noqa: BLE001 - no numba, one that refuses this numpy, a read-only cache
-            if required:
-                raise
-            log.warning("numba's kernels cannot be used (%s: %s): the bundle adjustment runs in numpy, which "
-                        "makes a vision-only ingest about 1.25x as long", type(err).__name__, err)
-            kernels = None
-        _KERNEL_MODULE = kernels
-    return _KERNEL_MODULE
 
 
 class _NumpyBlocks:
@@ -263,7 +231,7 @@ class _NumpyBlocks:
 
 
 class _CompiledBlocks:
-    """The same per-observation work in numba's kernels (``bundle_kernels``), into buffers kept for
+    """The same per-observation work in numba's kernels (``kernels``), into buffers kept for
     the whole adjustment."""
 
     def __init__(self, kernels, cam, pt, obs, normals, along, f, huber, cs, col, nf, m):

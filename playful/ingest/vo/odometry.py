@@ -17,6 +17,7 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
+from playful.ingest.vo import compiled
 from playful.ingest.vo.mask import DEFAULT_MASK
 from playful.ingest.vo.refine import Refinement, adjust_window, observed_window
 from playful.ingest.vo.solvers import (
@@ -183,6 +184,9 @@ class VisualOdometry:
         self.map_first: dict[int, _Frame] = {}  # map -> its first view
         self.refinement = None if self.imu is not None else Refinement(
             self.frames, self.points, self.map_first, self.f, MIN_INLIERS)
+        # without IMU the solvers' inner loops in numba's kernels where they can be used, decided once
+        # for the whole recording (with IMU numba is never imported; its solver runs in numpy)
+        self.compiled = self.refinement is not None and compiled.kernels() is not None
         # without IMU, one BLAS thread until close(): the bundle adjustments' products are small and
         # more threads spin between them (replaying the benchmark's 18 recordings: the same wall time,
         # 20 % less CPU), and the count must not change while two threads adjust (refine.adjust_window).
@@ -693,7 +697,7 @@ class VisualOdometry:
         if min(off) > E_AGREE_DEG:
             return R, C, inl
         R_e = candidates[int(np.argmin(off))]
-        C_e, inl_e = centre_known_rotation(R_e, X, x, self.ransac, self.opt.seed)
+        C_e, inl_e = centre_known_rotation(R_e, X, x, self.ransac, self.opt.seed, self.compiled)
         if C_e is None or inl_e.sum() < 0.8 * inl.sum():
             return R, C, inl
         return R_e, C_e, inl_e

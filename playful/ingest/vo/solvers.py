@@ -12,6 +12,8 @@ import functools
 import cv2
 import numpy as np
 
+from playful.ingest.vo import compiled as _compiled
+
 __all__ = ["RANSAC_ITERS", "bearing", "triangulate", "project", "translation_known_rotation",
            "centre_known_rotation", "pnp"]
 
@@ -120,14 +122,24 @@ def translation_known_rotation(x1, x2, R21, thr: float, seed: int = 0):
     return best, best_inl
 
 
-def centre_known_rotation(R_wc, X, x, thr: float, seed: int = 0):
+def centre_known_rotation(R_wc, X, x, thr: float, seed: int = 0, compiled: bool = False):
     """Camera centre from landmarks with a known rotation: c x (Y - c) = 0, 2-point RANSAC.
 
     Each point gives two linear equations in c; their 3x3 normal equations are formed
     once per point, so every hypothesis and every reweighted solve is a sum of them.
+    ``compiled``: in numba's kernel (``kernels``; the same, to rounding), else in numpy.
     """
     Y = X @ R_wc  # R_cw X
     n = len(Y)
+    pairs = np.sort(_pairs(n, seed, RANSAC_ITERS), axis=1)
+    pairs = pairs[pairs[:, 0] != pairs[:, 1]]
+    if not len(pairs):
+        return None, np.zeros(n, bool)
+    if compiled:
+        inl, c = np.empty(n, bool), np.empty(3)
+        ok = _compiled.kernels(required=True).centre_known_rotation(
+            np.ascontiguousarray(Y), np.ascontiguousarray(x, np.float64), np.ascontiguousarray(pairs), float(thr), inl, c)
+        return (R_wc @ c if ok else None), inl
     u, v = x[:, 0], x[:, 1]
     # rows [1, 0, -u] and [0, 1, -v]; right-hand sides Y0 - u Y2 and Y1 - v Y2
     b0, b1 = Y[:, 0] - u * Y[:, 2], Y[:, 1] - v * Y[:, 2]
@@ -152,10 +164,6 @@ def centre_known_rotation(R_wc, X, x, thr: float, seed: int = 0):
         return np.where(Z[:, 2] > 0, r, np.inf), Z[:, 2]
 
     # all hypotheses at once: two points, four equations, normal equations of 3 unknowns
-    pairs = np.sort(_pairs(n, seed, RANSAC_ITERS), axis=1)
-    pairs = pairs[pairs[:, 0] != pairs[:, 1]]
-    if not len(pairs):
-        return None, np.zeros(n, bool)
     cs = np.linalg.solve(N[pairs[:, 0]] + N[pairs[:, 1]] + eps, (g[pairs[:, 0]] + g[pairs[:, 1]])[..., None])[..., 0]
     Z = Y[None, :, :] - cs[:, None, :]
     with np.errstate(divide="ignore", invalid="ignore"):

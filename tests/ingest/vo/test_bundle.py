@@ -210,25 +210,29 @@ def test_the_compiled_kernels_adjust_as_the_numpy_path_does(banded):
 def test_without_numba_the_numpy_path_adjusts_and_says_so_once(monkeypatch, caplog, failure):
     """Where numba cannot be imported (not installed, or one that refuses this numpy) or cannot
     compile and cache the kernels (a read-only install and home), the adjustment runs in numpy with
-    a warning, once; asking for the kernels then raises."""
-    from playful.ingest.vo import bundle_kernels
+    a warning, once, and so does a VO's centre solver; asking for the kernels then raises."""
+    from playful.ingest.calibration import approximate_camera
+    from playful.ingest.vo import VisualOdometry, VOOptions, compiled, kernels
 
     rng = np.random.default_rng(5)
     problem, normals = _edge_problem(rng, banded=False)
-    monkeypatch.setattr(bundle, "_KERNEL_MODULE", bundle._UNSET)
+    monkeypatch.setattr(compiled, "_MODULE", compiled._UNSET)
     if failure == "no numba":
-        monkeypatch.setitem(sys.modules, "playful.ingest.vo.bundle_kernels", None)  # its import fails
-        expected = "numba's kernels cannot be used (ModuleNotFoundError: import of playful.ingest.vo.bundle_kernels"
+        monkeypatch.setitem(sys.modules, "playful.ingest.vo.kernels", None)  # its import fails
+        expected = "numba's kernels cannot be used (ModuleNotFoundError: import of playful.ingest.vo.kernels"
     else:
         def check():
             raise RuntimeError("cannot cache function 'cost': no locator available")
 
-        monkeypatch.setattr(bundle_kernels, "check", check)
+        monkeypatch.setattr(kernels, "check", check)
         expected = "numba's kernels cannot be used (RuntimeError: cannot cache function 'cost'"
     with caplog.at_level(logging.WARNING, logger="playful.ingest.vo"):
         first = bundle_adjust(*problem, f=160.0, normals=normals)
         second = bundle_adjust(*problem, f=160.0, normals=normals)
+        vo = VisualOdometry(approximate_camera(320, 240), VOOptions(use_imu=False))
+    vo.close()
     assert len(caplog.records) == 1 and caplog.records[0].getMessage().startswith(expected)
+    assert vo.compiled is False
     numpy = bundle_adjust(*problem, f=160.0, normals=normals, compiled=False)
     for out in (first, second):
         assert all(np.array_equal(a, b) for a, b in zip(out, numpy))

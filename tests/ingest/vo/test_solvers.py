@@ -19,8 +19,9 @@ def landmarks_seen_from(R_wc, C, n, rng, noise_px=0.3):
     return X, x
 
 
+@pytest.mark.parametrize("compiled", [False, True])
 @pytest.mark.parametrize("seed,draws", [(0, 0), (1, 0), (2, 0), (0, 1), (1, 7)])
-def test_centre_with_known_rotation_despite_outliers(seed, draws):
+def test_centre_with_known_rotation_despite_outliers(seed, draws, compiled):
     rng = np.random.default_rng(seed)
     R = rotvec_to_matrix(rng.normal(0, 0.3, 3))
     C = rng.normal(0, 1, 3)
@@ -29,18 +30,43 @@ def test_centre_with_known_rotation_despite_outliers(seed, draws):
     bad = rng.choice(120, 40, replace=False)
     x[bad] += rng.uniform(-0.3, 0.3, (40, 2))  # a third of the tracks drifted (tens of pixels)
     outliers = np.linalg.norm(x - clean, axis=1) > 3 * PX
-    c, inliers = centre_known_rotation(R, X, x, 1.5 * PX, seed=draws)
+    c, inliers = centre_known_rotation(R, X, x, 1.5 * PX, seed=draws, compiled=compiled)
     assert np.linalg.norm(c - C) < 0.01
     assert not (inliers & outliers).any()
     assert inliers.sum() >= 0.9 * (120 - outliers.sum())
 
 
-def test_centre_needs_three_consistent_points():
+@pytest.mark.parametrize("compiled", [False, True])
+def test_centre_needs_three_consistent_points(compiled):
     rng = np.random.default_rng(3)
     X, x = landmarks_seen_from(np.eye(3), np.zeros(3), 20, rng)
     x += rng.uniform(-0.5, 0.5, x.shape)  # nothing agrees
-    c, inliers = centre_known_rotation(np.eye(3), X, x, 1.5 * PX)
+    c, inliers = centre_known_rotation(np.eye(3), X, x, 1.5 * PX, compiled=compiled)
     assert c is None and inliers.sum() < 3
+
+
+def test_the_compiled_centre_is_the_numpy_one():
+    """numba's kernel draws the same hypotheses, takes the same best one and reweights as numpy does:
+    on problems with outliers, points behind the camera, few points and none that agree, the same
+    inliers and the same centre but for rounding (or both none)."""
+    rng = np.random.default_rng(8)
+    agreed = 0
+    for trial in range(60):
+        n = int(rng.integers(2, 150))
+        R, C = rotvec_to_matrix(rng.normal(0, 0.3, 3)), rng.normal(0, 1, 3)
+        X, x = landmarks_seen_from(R, C, n, rng, noise_px=rng.uniform(0.1, 1.0))
+        bad = rng.random(n) < rng.uniform(0, 0.9)
+        x[bad] += rng.uniform(-0.3, 0.3, (bad.sum(), 2))
+        behind = rng.random(n) < 0.05
+        X[behind] = C - (X[behind] - C)  # a few landmarks behind the camera
+        numpy = centre_known_rotation(R, X, x, 1.5 * PX, seed=trial % 3)
+        compiled = centre_known_rotation(R, X, x, 1.5 * PX, seed=trial % 3, compiled=True)
+        assert np.array_equal(numpy[1], compiled[1]), trial
+        assert (numpy[0] is None) == (compiled[0] is None), trial
+        if numpy[0] is not None:
+            np.testing.assert_allclose(compiled[0], numpy[0], rtol=0, atol=1e-9, err_msg=str(trial))
+            agreed += 1
+    assert 20 < agreed < 60  # both outcomes were tried
 
 
 @pytest.mark.parametrize("draws", [0, 3])

@@ -1,16 +1,20 @@
-"""Compiled (numba) per-observation work of :func:`bundle.bundle_adjust`: residuals and cost, the
-normal equations' blocks, the points' damped inverses and the coupling times them.
+"""The VO's inner loops, compiled by numba (``compiled.kernels`` loads them): the bundle
+adjustment's per-observation work (:func:`bundle.bundle_adjust`: residuals and cost, the normal
+equations' blocks, the points' damped inverses and the coupling times them) and the
+known-rotation centre's RANSAC (:func:`solvers.centre_known_rotation`).
 
-The numpy path spends its time in per-call overhead, not arithmetic: the blocks are 2 x 6, a
-tracking window has about 1300 observations, and each iteration makes some forty numpy calls
-(1.8 ms an iteration in a tracking window, 13 in a refinement window). Without IMU the bundle
-adjustments were half the VO's CPU, on the ingest's critical path. Here one loop over the
-observations forms every block (a tracking window then takes a third of the time, a refinement
-window half; what is left is numpy's Schur product and solve), and the kernels release the GIL,
-so the refinement's thread and tracking adjust at the same time. The same sums, added in another
-order: the results agree with the numpy path to rounding (``tests/ingest/vo/test_bundle.py``).
-Compiled on first use and cached (numba's ``cache=True``: beside this file, or in the user's
-cache directory where that is read-only); a few seconds, once.
+Their numpy versions spend their time in per-call overhead, not arithmetic: a bundle
+adjustment's blocks are 2 x 6, a tracking window has about 1300 observations, and each
+iteration makes some forty numpy calls (1.8 ms an iteration in a tracking window, 13 in a
+refinement window); the centre's 64 hypotheses and three reweighted solves take 0.8 ms a frame.
+Without IMU the bundle adjustments were half the VO's CPU, on the ingest's critical path. Here
+one loop over the observations forms every block (a tracking window then takes a third of the
+time, a refinement window half; what is left is numpy's Schur product and solve), and the kernels
+release the GIL, so the refinement's thread and tracking adjust at the same time. The same sums,
+added in another order: the results agree with the numpy versions to rounding
+(``tests/ingest/vo/test_bundle.py``, ``test_solvers.py``). Compiled on first use and cached
+(numba's ``cache=True``: beside this file, or in the user's cache directory where that is
+read-only); a few seconds, once.
 """
 
 from __future__ import annotations
@@ -18,7 +22,7 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
-__all__ = ["check", "cost", "coupling_times_inverse", "damped_inverse", "linearise"]
+__all__ = ["centre_known_rotation", "check", "cost", "coupling_times_inverse", "damped_inverse", "linearise"]
 
 
 @njit(cache=True, nogil=True)
@@ -129,6 +133,85 @@ def coupling_times_inverse(Wd, Vi, slot, pt, col, WVi):
     return 0
 
 
+@njit(cache=True, nogil=True)
+def _centre(Y, x, inl, w, eps, c):
+    """c = (sum w_p N_p + eps I)^-1 sum w_p g_p over the points where ``inl`` (every w_p 1 where
+    w[0] < 0): the normal equations of c x (Y_p - c) = 0, rows [1, 0, -u] and [0, 1, -v], by cofactors."""
+    a02 = a12 = a22 = b0 = b1 = b2 = s = 0.0
+    for p in range(Y.shape[0]):
+        if not inl[p]:
+            continue
+        q = 1.0 if w[0] < 0 else w[p]
+        u, v = x[p, 0], x[p, 1]
+        r0, r1 = Y[p, 0] - u * Y[p, 2], Y[p, 1] - v * Y[p, 2]
+        s += q
+        a02 -= q * u
+        a12 -= q * v
+        a22 += q * (u * u + v * v)
+        b0 += q * r0
+        b1 += q * r1
+        b2 += q * (-u * r0 - v * r1)
+    a00 = s + eps
+    a11 = s + eps
+    a22 += eps
+    # symmetric [[a00, 0, a02], [0, a11, a12], [a02, a12, a22]]
+    k00, k01, k02 = a11 * a22 - a12 * a12, a02 * a12, -a11 * a02
+    k11, k12, k22 = a00 * a22 - a02 * a02, -a00 * a12, a00 * a11
+    det = a00 * k00 + a02 * k02
+    c[0] = (k00 * b0 + k01 * b1 + k02 * b2) / det
+    c[1] = (k01 * b0 + k11 * b1 + k12 * b2) / det
+    c[2] = (k02 * b0 + k12 * b1 + k22 * b2) / det
+
+
+@njit(cache=True, nogil=True)
+def _inliers(Y, x, c, thr, inl, depth):
+    """Points whose reprojection from centre c is within ``thr`` (and in front) into ``inl``, their
+    depths into ``depth``; returns their count."""
+    count = 0
+    for p in range(Y.shape[0]):
+        z = Y[p, 2] - c[2]
+        depth[p] = z
+        inl[p] = False
+        if z > 0:  # behind the camera: never an inlier
+            d0, d1 = (Y[p, 0] - c[0]) / z - x[p, 0], (Y[p, 1] - c[1]) / z - x[p, 1]
+            inl[p] = np.sqrt(d0 * d0 + d1 * d1) < thr
+        count += inl[p]
+    return count
+
+
+@njit(cache=True, nogil=True)
+def centre_known_rotation(Y, x, pairs, thr, inl, c):
+    """:func:`solvers.centre_known_rotation` on camera-frame points ``Y`` (R_cw X) and their
+    normalised observations ``x``, hypotheses from the point ``pairs`` (distinct): the centre
+    (camera frame) into ``c`` and its inliers into ``inl``; False where fewer than three remain
+    (``inl`` then holds the inliers that were too few)."""
+    n = Y.shape[0]
+    eps = 1e-12
+    ones, depth, pick = -np.ones(1), np.empty(n), np.zeros(n, np.bool_)
+    best, best_count = 0, -1
+    for h in range(pairs.shape[0]):  # every hypothesis: the centre two points give
+        pick[pairs[h, 0]] = pick[pairs[h, 1]] = True
+        _centre(Y, x, pick, ones, eps, c)
+        pick[pairs[h, 0]] = pick[pairs[h, 1]] = False
+        count = _inliers(Y, x, c, thr, inl, depth)
+        if count > best_count:
+            best, best_count = h, count
+    pick[pairs[best, 0]] = pick[pairs[best, 1]] = True
+    _centre(Y, x, pick, ones, eps, c)
+    if _inliers(Y, x, c, thr, inl, depth) < 3:
+        return False
+    _centre(Y, x, inl, ones, eps, c)
+    w = np.empty(n)
+    for _ in range(3):  # reweight by 1/depth: algebraic -> reprojection error
+        if _inliers(Y, x, c, thr, inl, depth) < 3:
+            return False
+        for p in range(n):
+            w[p] = 1.0 / max(depth[p], 1e-6) ** 2
+        _centre(Y, x, inl, w, eps, c)
+    _inliers(Y, x, c, thr, inl, depth)
+    return True
+
+
 def check() -> None:
     """Compile (or load from the cache) every kernel, on a problem of one observation; raises where
     numba cannot compile or cache here, before an adjustment relies on it."""
@@ -140,3 +223,5 @@ def check() -> None:
     linearise(R, C, X, ints, ints, obs, normals, 0.1, 100.0, 0.5, ints, ints, U, gp, V, gl, Wd)
     damped_inverse(V, 1e-3, Vi)
     coupling_times_inverse(Wd, Vi, ints, ints, ints, WVi)
+    Y = np.array([[0.0, 0.0, 2.0], [0.1, 0.0, 2.0], [0.0, 0.1, 2.0]])
+    centre_known_rotation(Y, Y[:, :2] / 2.0, np.array([[0, 1], [1, 2]]), 0.01, np.zeros(3, np.bool_), np.empty(3))
