@@ -184,9 +184,7 @@ class VisualOdometry:
         self.map_first: dict[int, _Frame] = {}  # map -> its first view
         self.refinement = None if self.imu is not None else Refinement(
             self.frames, self.points, self.map_first, self.f, MIN_INLIERS)
-        # without IMU the solvers' inner loops in numba's kernels where they can be used, decided once
-        # for the whole recording (with IMU numba is never imported; its solver runs in numpy)
-        self.compiled = self.refinement is not None and compiled.kernels() is not None
+        self._compiled: bool | None = None  # see compiled_solvers
         # without IMU, one BLAS thread until close(): the bundle adjustments' products are small and
         # more threads spin between them (replaying the benchmark's 18 recordings: the same wall time,
         # 20 % less CPU), and the count must not change while two threads adjust (refine.adjust_window).
@@ -265,6 +263,16 @@ class VisualOdometry:
         if self.refinement is not None:
             self.refinement.close()
         self._blas.close()
+
+    @property
+    def compiled_solvers(self) -> bool:
+        """Without IMU, whether the solvers' inner loops run in numba's kernels (where they can be
+        used): decided once for the whole recording, at the first frame that needs them, in the thread
+        that poses frames (numba's import then overlaps decoding instead of holding up its start).
+        With IMU numba is never imported, and its solver runs in numpy."""
+        if self._compiled is None:
+            self._compiled = self.imu is None and compiled.kernels() is not None
+        return self._compiled
 
     def _frozen(self) -> int:
         """Frames before this index can no longer change, and the state machine reads only their
@@ -697,7 +705,7 @@ class VisualOdometry:
         if min(off) > E_AGREE_DEG:
             return R, C, inl
         R_e = candidates[int(np.argmin(off))]
-        C_e, inl_e = centre_known_rotation(R_e, X, x, self.ransac, self.opt.seed, self.compiled)
+        C_e, inl_e = centre_known_rotation(R_e, X, x, self.ransac, self.opt.seed, self.compiled_solvers)
         if C_e is None or inl_e.sum() < 0.8 * inl.sum():
             return R, C, inl
         return R_e, C_e, inl_e

@@ -230,9 +230,9 @@ def test_without_numba_the_numpy_path_adjusts_and_says_so_once(monkeypatch, capl
         first = bundle_adjust(*problem, f=160.0, normals=normals)
         second = bundle_adjust(*problem, f=160.0, normals=normals)
         vo = VisualOdometry(approximate_camera(320, 240), VOOptions(use_imu=False))
-    vo.close()
+        vo.close()
     assert len(caplog.records) == 1 and caplog.records[0].getMessage().startswith(expected)
-    assert vo.compiled is False
+    assert vo.compiled_solvers is False
     numpy = bundle_adjust(*problem, f=160.0, normals=normals, compiled=False)
     for out in (first, second):
         assert all(np.array_equal(a, b) for a, b in zip(out, numpy))

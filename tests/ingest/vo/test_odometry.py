@@ -400,3 +400,17 @@ def test_a_failure_leaves_the_waiting_frames_of_an_initialisation_as_a_timeout_w
     np.testing.assert_allclose(explained.R, first.R @ explained.R_rel.T)
     assert not unexplained.valid and not wall.valid
     vo.close()
+
+
+def test_with_imu_the_compiled_kernels_are_never_loaded(long_walk, monkeypatch):
+    """With IMU rotations nothing needs numba's kernels (no bundle adjustment; the centre solver runs
+    in numpy), so a GoPro ingest never pays numba's import; without IMU they are loaded once."""
+    from playful.ingest.vo import compiled
+
+    monkeypatch.setattr(compiled, "_MODULE", compiled._UNSET)
+    vo = run(long_walk, imu=True)
+    vo.finish()
+    assert compiled._MODULE is compiled._UNSET and vo.compiled_solvers is False
+    vo = run(long_walk, imu=False)
+    vo.finish()
+    assert compiled._MODULE is not compiled._UNSET and vo.compiled_solvers is (compiled._MODULE is not None)
