@@ -83,7 +83,10 @@ comparable between runs made close together: this machine's speed drifts by a th
 Compare CPU by replaying one feed with both checkouts, alternating (max-heromode.mp4's: 0.87x).
 Its blocks in numba's kernels (session 15, ``bundle_kernels``: the same sums in another order)
 moved them within the spread again: play 77.9 -> 78.4 and push 10.1 -> 10.1 (1-7, 8 draws),
-38.4 -> 38.8 and 22.0 -> 20.5 (8-10, 8 draws), 83.5 -> 79.2 and 14.2 -> 14.2 (30 fps, 4 draws).
+38.4 -> 38.8 and 22.0 -> 20.5 (8-10, 8 draws), 83.5 -> 79.2 and 14.2 -> 14.2 (30 fps, 4 draws);
+and the known-rotation centre's RANSAC compiled too: play 78.4 -> 79.5, 38.8 -> 39.0, 79.2 -> 76.8,
+push 10.1 -> 10.1, 20.5 -> 21.6, 14.2 -> 14.2 (the same rows), VO CPU 14.6 -> 13.5 ms per kept
+frame (runs made within the hour).
 """
 
 from __future__ import annotations

@@ -28,7 +28,7 @@ full system was slower.) On the
 captured windows of ``max-heromode.mp4`` the kernels take 0.34x (tracking's 20-pose
 windows: 2.6 ms against 7.5) and 0.49x (the refinement's 60: 30 ms against 62) the
 numpy path's time; what is left is mostly the Schur product and the solve. Without
-IMU that made the ingest of the GoPro fixtures about 0.8x as long.
+IMU that made the ingest of the GoPro fixtures 0.7-0.8x as long.
 """
 
 from __future__ import annotations
