@@ -34,9 +34,9 @@ tracks, which keeping them all would add.
 
 Without IMU the bundle adjustments and the known-rotation centre's RANSAC run in numba's
 kernels (``vo.kernels``); on the real files the no-IMU ingest is also timed with them in
-numpy (as where numba cannot be used), the kernels' baseline in the same run. numba's import and the kernels' load
-(about half a second, once per process) are paid before anything is timed; the script's
-first line says how long they took.
+numpy (as where numba cannot be used), the kernels' baseline in the same run. numba's
+import and the kernels' load (about 0.6 s, once per process) are paid before anything is
+timed; the script's first line says how long they took.
 
 The real files are 10 s clips: their last refinement windows run after decoding, on one
 core. ``max-heromode.mp4``'s video 4 times over (remuxed, no telemetry) shows the ratio a
@@ -323,7 +323,8 @@ def long_recording(tmp: Path, path: Path, times: int = 4) -> None:
     video = looped(path, times, tmp / "long" / path.stem / f"{path.stem}-x{times}.mp4")
     nones = [run_ingest(video.parent, tmp / "long_none", poses="none")[2:] for _ in range(2)]
     t_none, c_none = min(t for t, _ in nones), min(c for _, c in nones)
-    row, _, el, cpu_s = fastest([run_ingest(video.parent, tmp / "long_vo", poses="vo", vo_imu=False) for _ in range(2)])
+    row, _, el, cpu_s = fastest([run_ingest(video.parent, tmp / "long_vo", poses="vo", vo_imu=False)
+                                 for _ in range(2)])
     print(f"  {path.name} {times} times over ({row['poses_valid']} of {row['frames_kept']} kept frames posed), "
           f"VO without IMU: ingest {el:.2f} s vs {t_none:.2f} s = {el / t_none:.2f}x (CPU {cpu_s / c_none:.2f}x)")
 

@@ -138,7 +138,8 @@ def centre_known_rotation(R_wc, X, x, thr: float, seed: int = 0, compiled: bool 
     if compiled:
         inl, c = np.empty(n, bool), np.empty(3)
         ok = _compiled.kernels(required=True).centre_known_rotation(
-            np.ascontiguousarray(Y), np.ascontiguousarray(x, np.float64), np.ascontiguousarray(pairs), float(thr), inl, c)
+            np.ascontiguousarray(Y), np.ascontiguousarray(x, np.float64), np.ascontiguousarray(pairs), float(thr),
+            inl, c)
         return (R_wc @ c if ok else None), inl
     u, v = x[:, 0], x[:, 1]
     # rows [1, 0, -u] and [0, 1, -v]; right-hand sides Y0 - u Y2 and Y1 - v Y2
