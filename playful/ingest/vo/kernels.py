@@ -24,8 +24,13 @@ from numba import njit
 
 __all__ = ["centre_known_rotation", "check", "cost", "coupling_times_inverse", "damped_inverse", "linearise"]
 
+# cached across processes; the GIL released while they run; a division by zero gives inf or nan as
+# in numpy (the callers' finiteness checks then reject the step or hypothesis) rather than raising
+# ZeroDivisionError, which no caller expects
+_JIT = dict(cache=True, nogil=True, error_model="numpy")
 
-@njit(cache=True, nogil=True)
+
+@njit(**_JIT)
 def _residual(R, C, X, c, p, obs, normal, along, f, out):
     """Observation (camera c, point p)'s whitened pixel residual into ``out``; returns the camera-frame
     point, its clamped depth and the whitening's entries."""
@@ -44,7 +49,7 @@ def _residual(R, C, X, c, p, obs, normal, along, f, out):
     return y0, y1, y2, z, l00, l01, l11
 
 
-@njit(cache=True, nogil=True)
+@njit(**_JIT)
 def cost(R, C, X, cam, pt, obs, normals, along, f, huber, err):
     """The Huber cost at (R, C, X); each observation's pixel error into ``err``."""
     r = np.empty(2)
@@ -57,7 +62,7 @@ def cost(R, C, X, cam, pt, obs, normals, along, f, huber, err):
     return total
 
 
-@njit(cache=True, nogil=True)
+@njit(**_JIT)
 def linearise(R, C, X, cam, pt, obs, normals, along, f, huber, slot, col, U, gp, V, gl, Wd):
     """The reweighted normal equations at (R, C, X), into U (nf, 6, 6) and gp (nf, 6) of the free
     poses (``slot`` of each observation's camera, -1: held), V (m, 3, 3) and gl (m, 3) of the points,
@@ -99,7 +104,7 @@ def linearise(R, C, X, cam, pt, obs, normals, along, f, huber, slot, col, U, gp,
     return 0
 
 
-@njit(cache=True, nogil=True)
+@njit(**_JIT)
 def damped_inverse(V, lam, Vi):
     """Vi = (V + lam max(diag V, 1e-9) + 1e-9 I)^-1 for each point's 3 x 3 block (by cofactors)."""
     for p in range(V.shape[0]):
@@ -115,7 +120,7 @@ def damped_inverse(V, lam, Vi):
     return 0
 
 
-@njit(cache=True, nogil=True)
+@njit(**_JIT)
 def coupling_times_inverse(Wd, Vi, slot, pt, col, WVi):
     """WVi = Wd blockdiag(Vi) (both dense, point p in columns 3 col[p]...), block by block where an
     observation of a free pose put one."""
@@ -133,7 +138,7 @@ def coupling_times_inverse(Wd, Vi, slot, pt, col, WVi):
     return 0
 
 
-@njit(cache=True, nogil=True)
+@njit(**_JIT)
 def _centre(Y, x, inl, w, eps, c):
     """c = (sum w_p N_p + eps I)^-1 sum w_p g_p over the points where ``inl`` (every w_p 1 where
     w[0] < 0): the normal equations of c x (Y_p - c) = 0, rows [1, 0, -u] and [0, 1, -v], by cofactors."""
@@ -163,7 +168,7 @@ def _centre(Y, x, inl, w, eps, c):
     c[2] = (k02 * b0 + k12 * b1 + k22 * b2) / det
 
 
-@njit(cache=True, nogil=True)
+@njit(**_JIT)
 def _inliers(Y, x, c, thr, inl, depth):
     """Points whose reprojection from centre c is within ``thr`` (and in front) into ``inl``, their
     depths into ``depth``; returns their count."""
@@ -179,7 +184,7 @@ def _inliers(Y, x, c, thr, inl, depth):
     return count
 
 
-@njit(cache=True, nogil=True)
+@njit(**_JIT)
 def centre_known_rotation(Y, x, pairs, thr, inl, c):
     """:func:`solvers.centre_known_rotation` on camera-frame points ``Y`` (R_cw X) and their
     normalised observations ``x``, hypotheses from the point ``pairs`` (distinct): the centre
