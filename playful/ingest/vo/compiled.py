@@ -4,7 +4,7 @@ Without IMU the VO's inner loops (the bundle adjustment's per-observation work, 
 known-rotation centre's RANSAC) run in numba's kernels; where numba cannot be imported (not
 installed, or a release that refuses this numpy) or cannot compile or cache them (a read-only
 install and home), they run in numpy instead, with a warning, once: the same method, to
-rounding, about 1.25x the time of a vision-only ingest. With IMU the VO needs neither, and
+rounding, 1.25-1.4x the time of a vision-only ingest (the GoPro fixtures). With IMU the VO needs neither, and
 numba is never imported.
 """
 
@@ -40,7 +40,7 @@ def kernels(required: bool = False):
             if required:
                 raise
             log.warning("numba's kernels cannot be used (%s: %s): the VO's bundle adjustment and solvers run in "
-                        "numpy, which makes a vision-only ingest about 1.25x as long", type(err).__name__, err)
+                        "numpy, which makes a vision-only ingest about 1.3x as long", type(err).__name__, err)
             module = None
         _MODULE = module
     return _MODULE

@@ -140,13 +140,13 @@ def coupling_times_inverse(Wd, Vi, slot, pt, col, WVi):
 
 @njit(**_JIT)
 def _centre(Y, x, inl, w, eps, c):
-    """c = (sum w_p N_p + eps I)^-1 sum w_p g_p over the points where ``inl`` (every w_p 1 where
-    w[0] < 0): the normal equations of c x (Y_p - c) = 0, rows [1, 0, -u] and [0, 1, -v], by cofactors."""
+    """c = (sum w_p N_p + eps I)^-1 sum w_p g_p over the points where ``inl``: the normal equations
+    of c x (Y_p - c) = 0, rows [1, 0, -u] and [0, 1, -v], by cofactors."""
     a02 = a12 = a22 = b0 = b1 = b2 = s = 0.0
     for p in range(Y.shape[0]):
         if not inl[p]:
             continue
-        q = 1.0 if w[0] < 0 else w[p]
+        q = w[p]
         u, v = x[p, 0], x[p, 1]
         r0, r1 = Y[p, 0] - u * Y[p, 2], Y[p, 1] - v * Y[p, 2]
         s += q
@@ -192,7 +192,7 @@ def centre_known_rotation(Y, x, pairs, thr, inl, c):
     (``inl`` then holds the inliers that were too few)."""
     n = Y.shape[0]
     eps = 1e-12
-    ones, depth, pick = -np.ones(1), np.empty(n), np.zeros(n, np.bool_)
+    ones, depth, pick = np.ones(n), np.empty(n), np.zeros(n, np.bool_)
     best, best_count = 0, -1
     for h in range(pairs.shape[0]):  # every hypothesis: the centre two points give
         pick[pairs[h, 0]] = pick[pairs[h, 1]] = True
