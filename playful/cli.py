@@ -14,6 +14,14 @@ from rich.text import Text
 from rich.table import Table
 
 from playful import __version__
+from playful.experiment.config import ExperimentConfig
+
+
+def _default(config_class, name: str):
+    """A config field's default: the dataclass is the one source of every default."""
+    return config_class.__dataclass_fields__[name].default
+
+from playful.train.config import TrainConfig  # its fields are play train's defaults
 
 app = typer.Typer(
     help="playful: turn play videos into pose-labelled training data, train representations and policies on it, and make a synthetic GoPro world to test it all on.",
@@ -248,37 +256,37 @@ def inspect(
 
 @app.command()
 def train(
-    shards: Path = typer.Argument(Path("shards"), help="Shard folder written by play shard."),
-    objective: str = typer.Option("temporal-byol", help="temporal-byol (PLAY), instance-byol, ae, vae (pretraining) or bc (behaviour cloning)."),
-    out: Path = typer.Option(None, help="Run folder. Default: runs/<objective>."),
-    steps: int = typer.Option(None, help="Optimizer steps. Default: 4500 for pretraining, 1000 for bc (the paper's)."),
-    batch_size: int = typer.Option(64, help="Samples per step and rank (pairs for temporal-byol)."),
-    lr: float = typer.Option(3e-4, help="Peak AdamW learning rate (linear warm-up, then cosine decay to 0)."),
-    weight_decay: float = typer.Option(0.0, help="AdamW weight decay."),
-    warmup_steps: int = typer.Option(None, help="Warm-up steps. Default: 5% of --steps, at most 200."),
-    image_size: int = typer.Option(224, help="Side of the square training crops in pixels (112 or 64 make CPU runs practical)."),
-    layers: int = typer.Option(3, help="AlexNet convs to pretrain (3 as in the paper; 4, 5 for its ablation). For bc: convs copied from --init."),
-    init: str = typer.Option("scratch", help="bc only: scratch, a pretraining run folder or its encoder.pt, or imagenet:PATH (torchvision AlexNet state dict)."),
-    action_space: str = typer.Option("stored", help="bc only: stored (the shards' normalised actions) or manifest (standardised with the manifest's train mean/std)."),
-    direction_weight: float = typer.Option(0.1, help="bc only: weight of the direction term (1 - cos) beside the MSE."),
-    ema_base: float = typer.Option(0.996, help="BYOL target decay at step 0; rises along a cosine to 1."),
-    split: str = typer.Option("train", help="Shard split to train on."),
-    shuffle: int = typer.Option(1000, help="Sample shuffle buffer size (0: shard order)."),
-    workers: int = typer.Option(-1, help="DataLoader worker processes decoding shards; -1: min(4, cores - 1) on CUDA, on the CPU 0 up to 2 cores, else 1."),
-    device: str = typer.Option("auto", help="auto (CUDA if available), cpu or cuda."),
-    precision: str = typer.Option("auto", help="auto (bf16 autocast on CUDA, fp32 on CPU), fp32 or bf16."),
-    compile: bool = typer.Option(False, help="torch.compile the model (CUDA; slow to start)."),
-    seed: int = typer.Option(0, help="Seed of weights, data order and augmentations."),
-    checkpoint_every: int = typer.Option(500, help="Write checkpoint.pt every N steps (and at the end)."),
-    log_every: int = typer.Option(10, help="Append a metrics.jsonl row every N steps."),
-    resume: bool = typer.Option(False, help="Continue from OUT/checkpoint.pt."),
-    overwrite: bool = typer.Option(False, help="Replace a run already in OUT."),
+    shards: Path = typer.Argument(TrainConfig.shards, help="Shard folder written by play shard."),
+    objective: str = typer.Option(TrainConfig.objective, help="temporal-byol (PLAY), instance-byol, ae, vae (pretraining) or bc (behaviour cloning)."),
+    out: Path = typer.Option(TrainConfig.out, help="Run folder. Default: runs/<objective>."),
+    steps: int = typer.Option(TrainConfig.steps, help="Optimizer steps. Default: 4500 for pretraining, 1000 for bc (the paper's)."),
+    batch_size: int = typer.Option(TrainConfig.batch_size, help="Samples per step and rank (pairs for temporal-byol)."),
+    lr: float = typer.Option(TrainConfig.lr, help="Peak AdamW learning rate (linear warm-up, then cosine decay to 0)."),
+    weight_decay: float = typer.Option(TrainConfig.weight_decay, help="AdamW weight decay."),
+    warmup_steps: int = typer.Option(TrainConfig.warmup_steps, help="Warm-up steps. Default: 5% of --steps, at most 200."),
+    image_size: int = typer.Option(TrainConfig.image_size, help="Side of the square training crops in pixels (112 or 64 make CPU runs practical)."),
+    layers: int = typer.Option(TrainConfig.layers, help="AlexNet convs to pretrain (3 as in the paper; 4, 5 for its ablation). For bc: convs copied from an encoder.pt --init."),
+    init: str = typer.Option(TrainConfig.init, help="Where the convs start: scratch, imagenet:PATH (torchvision AlexNet state dict), a pretraining run folder or its encoder.pt, or a bc run folder or its policy.pt (convs only, not the head)."),
+    action_space: str = typer.Option(TrainConfig.action_space, help="bc only: stored (the shards' normalised actions) or manifest (standardised with the manifest's train mean/std)."),
+    direction_weight: float = typer.Option(TrainConfig.direction_weight, help="bc only: weight of the direction term (1 - cos) beside the MSE."),
+    ema_base: float = typer.Option(TrainConfig.ema_base, help="BYOL target decay at step 0; rises along a cosine to 1."),
+    split: str = typer.Option(TrainConfig.split, help="Shard split to train on."),
+    shuffle: int = typer.Option(TrainConfig.shuffle, help="Sample shuffle buffer size (0: shard order)."),
+    workers: int = typer.Option(TrainConfig.workers, help="DataLoader worker processes decoding shards; -1: min(4, cores - 1) on CUDA, on the CPU 0 up to 2 cores, else 1."),
+    device: str = typer.Option(TrainConfig.device, help="auto (CUDA if available), cpu or cuda."),
+    precision: str = typer.Option(TrainConfig.precision, help="auto (bf16 autocast on CUDA, fp32 on CPU), fp32 or bf16."),
+    compile: bool = typer.Option(TrainConfig.compile, help="torch.compile the model (CUDA; slow to start)."),
+    seed: int = typer.Option(TrainConfig.seed, help="Seed of weights, data order and augmentations."),
+    checkpoint_every: int = typer.Option(TrainConfig.checkpoint_every, help="Write checkpoint.pt every N steps (and at the end)."),
+    log_every: int = typer.Option(TrainConfig.log_every, help="Append a metrics.jsonl row every N steps."),
+    val_every: int = typer.Option(TrainConfig.val_every, help="bc only: log val_mse (the action MSE on the val split) every N steps and at the last; 0: off."),
+    resume: bool = typer.Option(TrainConfig.resume, help="Continue from OUT/checkpoint.pt."),
+    overwrite: bool = typer.Option(TrainConfig.overwrite, help="Replace a run already in OUT."),
     quiet: bool = typer.Option(False, "--quiet", "-q", help="No progress or summary."),
 ) -> None:
     """Pretrain an encoder (temporal BYOL by default) or train a BC policy on shards; writes a run folder."""
     import os
 
-    from playful.train import TrainConfig
     from playful.train.loop import train as run_train
 
     quiet = quiet or int(os.environ.get("RANK", "0")) > 0  # under torchrun, rank 0 alone reports
@@ -288,7 +296,7 @@ def train(
                              layers=layers, init=init, action_space=action_space, direction_weight=direction_weight,
                              ema_base=ema_base, split=split, shuffle=shuffle, workers=workers, device=device,
                              precision=precision, compile=compile, seed=seed, checkpoint_every=checkpoint_every,
-                             log_every=log_every, resume=resume, overwrite=overwrite)
+                             log_every=log_every, val_every=val_every, resume=resume, overwrite=overwrite)
         with _train_progress(quiet) as progress:
             bar = progress.add_task(f"{config.objective}", total=config.steps, loss=float("nan"), speed=0.0)
             summary = run_train(config, on_step=lambda i: progress.update(bar, completed=i.step, loss=i.loss,
@@ -388,6 +396,65 @@ def demo(
         table.add_row(task, *(f"{row[m]:.4f}" for m in config.methods))
     console.print(table)
     console.print(f"{sum(result.stage_seconds.values()):.0f} s; report: {escape(result.report)}", soft_wrap=True)
+
+
+def _names(text: str | None) -> tuple[str, ...] | None:
+    return None if text is None else tuple(v.strip() for v in text.split(",") if v.strip())
+
+
+@app.command()
+def experiment(
+    out: Path = typer.Option(_default(ExperimentConfig, "out"), help="Folder for the data, every run and the report. A re-run with the same options skips finished runs and resumes killed ones."),
+    preset: str = typer.Option(_default(ExperimentConfig, "preset"), help="Budget and benchmark size: smoke (minutes, for tests), cpu (Table 1's main arms, both tasks, 3 seeds, about 1.5 h on 2 cores) or paper (224 px, 4,500 + 1,000 steps, batch 64; for a GPU)."),
+    arms: str = typer.Option(None, help="Table 1 columns, comma-separated: BC, PLAY, instance-BYOL, AE, VAE, BC-I, PLAY-I, AE-I, VAE-I, BC-OTHER. Default: the preset's."),
+    ablations: str = typer.Option(None, help="Ablations, comma-separated: layers (pretraining 3/4/5 convs), fraction (1-100 % of play), demos (BC and BC-I on 2x demos). Default: the preset's; '' for none."),
+    tasks: str = typer.Option(",".join(_default(ExperimentConfig, "tasks")), help="Downstream tasks, comma-separated."),
+    seeds: int = typer.Option(None, help="Training seeds per arm (initialisation, batch order, augmentation; never the data). Default: the preset's."),
+    imagenet: Path = typer.Option(None, help="A torchvision AlexNet state dict (.pth) for the -I arms; without it they are n/a. Nothing is downloaded."),
+    videos: Path = typer.Option(None, help="Your videos instead of the synthetic benchmark: VIDEOS/play, VIDEOS/push, VIDEOS/stack (and optionally VIDEOS/push-2x, VIDEOS/stack-2x), each with <env>/ folders. Needs --test-envs."),
+    shards: Path = typer.Option(None, help="Your shard sets instead: SHARDS/play, play-f1 ... play-f50, push, stack, push-2x, stack-2x (those the arms need)."),
+    test_envs: str = typer.Option("", help="With --videos: the environments held out for the test, comma-separated."),
+    image_size: int = typer.Option(None, help="Training crop size in pixels. Default: the preset's."),
+    batch_size: int = typer.Option(None, help="Batch size of every run. Default: the preset's."),
+    pretrain_steps: int = typer.Option(None, help="Steps of every pretraining run. Default: the preset's."),
+    bc_steps: int = typer.Option(None, help="Steps of every BC run. Default: the preset's."),
+    device: str = typer.Option(_default(ExperimentConfig, "device"), help="auto, cpu or cuda."),
+    quiet: bool = typer.Option(False, "--quiet", "-q", help="No progress bar."),
+) -> None:
+    """The paper's protocol as one resumable command: every arm x task x seed, statistics, verdicts, report.md."""
+    import sys
+
+    from playful.experiment import experiment as run_experiment
+
+    try:
+        config = ExperimentConfig(
+            out=out, preset=preset, arms=_names(arms), ablations=_names(ablations), tasks=_names(tasks),
+            seeds=seeds, imagenet=imagenet, videos=videos, shards=shards, test_envs=_names(test_envs),
+            image_size=image_size, batch_size=batch_size, pretrain_steps=pretrain_steps, bc_steps=bc_steps,
+            device=device, workers=_default(ExperimentConfig, "workers"),
+            command=" ".join(["play", *sys.argv[1:]]))
+        with _train_progress(quiet) as progress:
+            bar = progress.add_task("data", total=None, loss=float("nan"), speed=0.0)
+            runs = progress.add_task("runs", total=None, loss=float("nan"), speed=0.0)
+
+            def tell(event) -> None:
+                if event.kind == "stage":
+                    progress.update(bar, description=event.text, completed=0, total=None)
+                elif event.kind in ("run", "done"):
+                    progress.update(runs, completed=event.index, total=event.total)
+                    if event.kind == "run":
+                        progress.update(bar, description=event.text, completed=0, total=None)
+                elif event.kind == "step":
+                    info = event.step
+                    progress.update(bar, completed=info.step, total=info.steps, loss=info.loss,
+                                    speed=info.images_per_s)
+
+            result = run_experiment(config, on_event=tell)
+    except (ValueError, OSError, RuntimeError) as err:
+        fail(str(err))
+    for claim in result.results["claims"]:
+        console.print(f"{claim['verdict']:>15}  {escape(claim['text'])}")
+    console.print(f"report: {escape(str(result.report))}", soft_wrap=True)
 
 
 def _train_progress(quiet: bool) -> Progress:

@@ -56,6 +56,7 @@ def _markdown(config, result, methods: list[str]) -> str:
              "The shape of the paper's Table 1; the numbers are this run's, untuned.", "",
              results_table(result.table, methods=methods), "",
              f"For scale: always predicting the mean training action scores {_mean_action_mse(config.out):.4f}.", "",
+             _verdict(result.table["push"]), "",
              "| method | test samples | MSE | mean cosine | mean angle error (deg) |", "| --- | ---: | ---: | ---: | ---: |"]
     for m in methods:
         e = ev[m]
@@ -75,6 +76,16 @@ def _markdown(config, result, methods: list[str]) -> str:
               "![predicted (red) and true (green) actions on test frames](arrows.png)", "",
               "![learning curves](curves.png)", ""]
     return "\n".join(lines)
+
+
+def _verdict(row: dict[str, float]) -> str:
+    """Whether PLAY beat BC in this run, and why one seed at the demo's size cannot settle the paper's claim."""
+    caveat = ("One seed on a world this small cannot test the paper's claim either way: `play experiment` runs "
+              "every arm over several seeds, in the paper's regime, and reports confidence intervals and verdicts.")
+    if "PLAY" not in row:
+        return caveat
+    outcome = "beat" if row["PLAY"] < row["BC"] else "did not beat"
+    return f"In this run PLAY ({row['PLAY']:.4f}) {outcome} BC from scratch ({row['BC']:.4f}). {caveat}"
 
 
 def _mean_action_mse(out: Path) -> float:

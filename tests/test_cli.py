@@ -7,6 +7,7 @@ import json
 from typer.testing import CliRunner
 
 from playful.cli import app
+from playful.train import TrainConfig
 
 runner = CliRunner()
 
@@ -101,7 +102,7 @@ def test_ingest_bad_options_name_the_flag(tmp_path):
         result = runner.invoke(app, ["ingest", str(tmp_path), *args])
         assert result.exit_code == 2 and message in " ".join(result.output.split()), result.output
     result = runner.invoke(app, ["ingest", str(tmp_path / "missing")])
-    assert result.exit_code == 2 and "does not exist" in result.output
+    assert result.exit_code == 2 and "does not exist" in " ".join(result.output.split())
 
 
 def test_ingest_vo_flags_reach_the_odometry(tmp_path):
@@ -168,6 +169,22 @@ def test_train_eval_and_their_errors(play_shards, tmp_path):
     assert bad.exit_code == 2 and "unknown objective 'simclr'" in bad.output
     missing = runner.invoke(app, ["eval", str(tmp_path / "nothing"), str(play_shards)], env=wide)
     assert missing.exit_code == 2 and "policy.pt" in missing.output
+
+
+def test_train_val_every_and_init_reach_the_run(play_shards, tmp_path):
+    wide = {"COLUMNS": "300"}
+    base = ["train", str(play_shards), "--steps", "2", "--batch-size", "8", "--image-size", "64", "--workers", "0"]
+    result = runner.invoke(app, [*base, "--objective", "bc", "--out", str(tmp_path / "a"), "--val-every", "1"], env=wide)
+    assert result.exit_code == 0, result.output
+    rows = [json.loads(line) for line in (tmp_path / "a" / "metrics.jsonl").read_text().splitlines()]
+    assert [r["step"] for r in rows if "val_mse" in r] == [1, 2]
+    other = runner.invoke(app, [*base, "--objective", "bc", "--out", str(tmp_path / "b"), "--init", str(tmp_path / "a")],
+                          env=wide)
+    assert other.exit_code == 0, other.output
+    assert "(5 convs, bc policy)" in json.loads((tmp_path / "b" / "config.json").read_text())["init"]
+    bad = runner.invoke(app, [*base, "--objective", "ae", "--val-every", "5"], env=wide)
+    assert bad.exit_code == 2 and "--val-every 5 applies to --objective bc" in bad.output
+    assert TrainConfig.val_every == 0 and "--val-every" in runner.invoke(app, ["train", "--help"], env=wide).output
 
 
 def test_demo_output_ends_with_the_table_not_a_stale_progress_bar(tmp_path, monkeypatch):

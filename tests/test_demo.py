@@ -26,6 +26,9 @@ def test_tiny_demo_writes_report_table_and_figures(tmp_path):
     assert all(e["split"] == "test" and {r["env"] for r in e["recordings"]} == {"workshop"} for e in evals.values())
     report = (out / "report.md").read_text()
     assert "| task | BC | PLAY |" in report and f"{result.table['push']['BC']:.3f}" in report
+    beat = "beat" if result.table["push"]["PLAY"] < result.table["push"]["BC"] else "did not beat"
+    assert f"PLAY ({result.table['push']['PLAY']:.4f}) {beat} BC from scratch" in report
+    assert "cannot test the paper's claim" in report and "`play experiment`" in report
     arrows, curves = cv2.imread(str(out / "arrows.png")), cv2.imread(str(out / "curves.png"))
     assert arrows is not None and arrows.shape[1] == 4 * 192  # 4 tiles a row
     assert curves is not None and curves.shape[0] == 2 * 500  # BC curves above, pretraining below

@@ -11,7 +11,9 @@ Files of recording number NNNN in ``OUT/<env>/`` (chapter cc = 01, 02, ...):
 * ``GX01NNNN.gripper.csv``: ``t,gripper`` finger opening per frame (0 closed, 1 open).
 * ``GX01NNNN.intrinsics.json``: the camera model (OpenCV JSON, see ``Intrinsics``).
 * ``GX01NNNN.truth.json``: everything else that is true: seed, env, kind,
-  phases, markers, objects, conventions.
+  phases, markers, objects, target, conventions, and ``object_positions``: per
+  video frame, per object of ``objects``, its centre [x, y, z] in world metres,
+  rounded to 5 decimals (10 um) to keep the file small.
 
 Every file is written under a temporary name and renamed when complete.
 """
@@ -190,6 +192,7 @@ def truth_record(plan: RecordingPlan, config: SynthConfig, scene: Scene, episode
         "markers": [{"name": m.name, "corners": [list(c) for c in m.corners]} for m in scene.markers],
         "objects": [{"name": o.name, "shape": o.shape, "size": list(o.size),
                      "initial_pose": [list(r) for r in o.pose]} for o in scene.objects],
+        "object_positions": object_positions(episode),
         "target": None if scene.target is None else {"name": scene.target.name, "size": list(scene.target.size),
                                                        "pose": [list(r) for r in scene.target.pose]},
         "room": list(scene.room),
@@ -201,6 +204,11 @@ def truth_record(plan: RecordingPlan, config: SynthConfig, scene: Scene, episode
             "time": "seconds from recording start, from presentation timestamps",
         },
     }
+
+
+def object_positions(episode: Episode) -> list[list[list[float]]]:
+    """(frames, objects, 3) world centres as nested lists; 5 decimals keep a long recording's file small."""
+    return np.round(episode.object_poses[:, :, :3, 3], 5).tolist()
 
 
 def write_text_atomic(path: Path, text: str) -> None:

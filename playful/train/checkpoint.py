@@ -21,7 +21,7 @@ from torch import nn
 from playful.train.config import TrainConfig
 from playful.train.encoder import copy_convs, load_state_file
 
-__all__ = ["CHECKPOINT", "ENCODER", "POLICY", "init_policy", "load_checkpoint", "load_policy", "save"]
+__all__ = ["CHECKPOINT", "ENCODER", "POLICY", "init_convs", "load_checkpoint", "load_policy", "save"]
 
 CHECKPOINT, ENCODER, POLICY = "checkpoint.pt", "encoder.pt", "policy.pt"
 FORMAT_VERSION = 1
@@ -39,11 +39,13 @@ def save(path: Path, payload: dict) -> None:
         tmp.unlink(missing_ok=True)
 
 
-def _load(path: Path, kind: str) -> dict:
-    state = load_state_file(path, kind)
-    fmt = state.get("format")
-    if fmt != _FORMATS[kind]:
-        raise ValueError(f"{path}: format {fmt!r}, expected {_FORMATS[kind]!r} (a playful {kind})")
+def _load(path: Path, *kinds: str) -> dict:
+    """A run file of one of ``kinds`` (CHECKPOINT, ENCODER, POLICY), told apart by its format tag."""
+    state = load_state_file(path, kinds[0] if len(kinds) == 1 else "--init")
+    fmt, expected = state.get("format"), [_FORMATS[k] for k in kinds]
+    if fmt not in expected:
+        raise ValueError(f"{path}: format {fmt!r}, expected {' or '.join(map(repr, expected))} "
+                         f"(a playful {' or '.join(kinds)})")
     if not isinstance(state.get("format_version"), int) or state["format_version"] > FORMAT_VERSION:
         raise ValueError(f"{path}: format_version {state.get('format_version')!r}; "
                          f"this playful reads versions up to {FORMAT_VERSION}")
@@ -76,25 +78,45 @@ def load_policy(path: Path) -> dict:
     return _load(path / POLICY if path.is_dir() else path, POLICY)
 
 
-def init_policy(features: nn.Sequential, init: str, layers: int) -> str:
-    """Initialise BC's conv stack from ``init``; returns a description for the log and config.
+def init_convs(features: nn.Sequential, init: str, layers: int) -> str:
+    """Initialise a conv stack (BC's policy or a pretraining encoder) from ``init``; returns what was loaded.
 
-    ``scratch`` leaves PyTorch's default init. A run directory or ``encoder.pt`` copies the
-    pretrained convs (as many as were pretrained, which must be ``layers``).
-    ``imagenet:PATH`` copies all five convs of a torchvision AlexNet state dict.
+    ``scratch`` leaves PyTorch's default init. ``imagenet:PATH`` (a torchvision AlexNet
+    state dict) and a ``policy.pt`` (or a BC run directory) fill every conv of ``features``,
+    the policy's head is not copied. An ``encoder.pt`` (or a pretraining run directory)
+    copies the convs it pretrained, which must be ``layers``.
     """
     if init == "scratch":
         return "scratch"
+    convs = sum(isinstance(m, nn.Conv2d) for m in features)
     if init.startswith("imagenet:"):
         path = Path(init.removeprefix("imagenet:"))
         state = load_state_file(path, "--init imagenet")
-        copy_convs(features, state.get("state_dict", state), 5, source=str(path))
-        return f"imagenet:{path} (5 convs)"
-    path = Path(init)
-    path = path / ENCODER if path.is_dir() else path
-    state = _load(path, ENCODER)
+        copy_convs(features, state.get("state_dict", state), convs, source=str(path))
+        return f"imagenet:{path} ({convs} convs)"
+    path, state = _init_file(init)
+    if state["format"] == _FORMATS[POLICY]:
+        weights = {k.removeprefix("policy."): v for k, v in state["state_dict"].items()
+                   if k.startswith("policy.features.")}
+        copy_convs(features, weights, convs, source=str(path))
+        return f"{path} ({convs} convs, {state.get('objective')} policy)"
     if state.get("layers") != layers:
         raise ValueError(f"{path}: pretrained {state.get('layers')!r} convs, but --layers is {layers}; "
-                         f"pass --layers {state.get('layers')} to fine-tune it")
+                         f"pass --layers {state.get('layers')} to start from it")
     copy_convs(features, state["state_dict"], layers, source=str(path))
     return f"{path} ({layers} convs, {state.get('objective')})"
+
+
+def _init_file(init: str) -> tuple[Path, dict]:
+    """The encoder.pt or policy.pt that ``--init`` names: the file, or the one in a run directory."""
+    path = Path(init)
+    if path.is_dir():
+        found = [path / name for name in (ENCODER, POLICY) if (path / name).is_file()]
+        if not found:
+            raise ValueError(f"--init {path}: the folder holds neither {ENCODER} nor {POLICY}; pass a finished "
+                             "pretraining or bc run folder, or one of those files")
+        path = found[0]
+    elif not path.exists():
+        raise ValueError(f"--init {init!r}: no such file or folder; pass scratch, imagenet:PATH, a run folder, "
+                         f"or an {ENCODER} or {POLICY}")
+    return path, _load(path, ENCODER, POLICY)

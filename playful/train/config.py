@@ -23,11 +23,14 @@ class TrainConfig:
     """Options of ``play train``; the CLI flags have the same names.
 
     ``steps`` None takes the objective's default (4,500 for pretraining, the paper's
-    figure, and 1,000 for BC, its "around 1,000 gradient steps"). ``init`` is
-    ``scratch``, a run directory, an ``encoder.pt`` file, or ``imagenet:PATH`` (a
-    torchvision AlexNet state dict); it applies to BC. ``action_space``: ``stored``
-    trains on the shards' actions as written (the catalog's normalisation, run-max by
-    default), ``manifest`` standardises them with the manifest's train mean and std.
+    figure, and 1,000 for BC, its "around 1,000 gradient steps"). ``init`` is where
+    every objective's convs start: ``scratch``, ``imagenet:PATH`` (a torchvision AlexNet
+    state dict), a pretraining run directory or its ``encoder.pt`` (its ``layers`` convs),
+    or a BC run directory or its ``policy.pt`` (the convs, not the head). ``action_space``:
+    ``stored`` trains on the shards' actions as written (the catalog's normalisation,
+    run-max by default), ``manifest`` standardises them with the manifest's train mean
+    and std. ``val_every`` N > 0 (BC only) logs ``val_mse`` on the ``val`` split every N
+    steps and at the last one.
     """
 
     shards: Path = Path("shards")
@@ -53,6 +56,7 @@ class TrainConfig:
     seed: int = 0
     checkpoint_every: int = 500
     log_every: int = 10
+    val_every: int = 0  # 0: no validation
     resume: bool = False
     overwrite: bool = False
 
@@ -77,7 +81,8 @@ class TrainConfig:
                   ("direction-weight", self.direction_weight >= 0, ">= 0"),
                   ("ema-base", 0 <= self.ema_base < 1, "in [0, 1)"),
                   ("shuffle", self.shuffle >= 0, ">= 0"), ("workers", self.workers >= -1, ">= 0, or -1 for auto"),
-                  ("checkpoint-every", self.checkpoint_every >= 1, ">= 1"), ("log-every", self.log_every >= 1, ">= 1")]
+                  ("checkpoint-every", self.checkpoint_every >= 1, ">= 1"), ("log-every", self.log_every >= 1, ">= 1"),
+                  ("val-every", self.val_every >= 0, ">= 0 (0: off)")]
         if self.warmup_steps is not None:
             checks.append(("warmup-steps", 0 <= self.warmup_steps < self.steps, f"in 0..{self.steps - 1}"))
         for name, ok, rule in checks:
@@ -89,8 +94,9 @@ class TrainConfig:
                                    ("action-space", self.action_space, ACTION_SPACES), ("split", self.split, SPLITS)):
             if value not in valid:
                 raise ValueError(f"--{name} {value!r} is not valid; choose one of {', '.join(valid)}")
-        if self.init != "scratch" and self.objective != "bc":
-            raise ValueError(f"--init {self.init!r} applies to --objective bc; pretraining starts from scratch")
+        if self.val_every and self.objective != "bc":
+            raise ValueError(f"--val-every {self.val_every} applies to --objective bc (the validation MSE of its "
+                             f"actions); pass --val-every 0 for {self.objective}")
         if self.init.startswith("imagenet:") and not self.init.removeprefix("imagenet:"):
             raise ValueError("--init imagenet:PATH needs the path of a torchvision AlexNet state dict")
 

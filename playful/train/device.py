@@ -92,6 +92,14 @@ class Runtime:
             for buffer in model.buffers():
                 dist.broadcast(buffer, 0)
 
+    def sum_all(self, values: list[float]) -> list[float]:
+        """Each value summed over the ranks (every rank must call it)."""
+        if self.world == 1:
+            return values
+        totals = torch.tensor(values, dtype=torch.float64, device=self.device)
+        dist.all_reduce(totals)
+        return totals.tolist()
+
     def barrier(self) -> None:
         if self.world > 1:
             dist.barrier()

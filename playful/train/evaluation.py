@@ -13,6 +13,7 @@ import logging
 from collections import defaultdict
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
+from typing import Iterator
 
 import torch
 import torch.nn.functional as F
@@ -28,7 +29,7 @@ from playful.train.objectives import STILL, BehaviourCloning, channels_last
 
 log = logging.getLogger(__name__)
 
-__all__ = ["EvalResult", "evaluate", "load_policy_model", "predict_samples"]
+__all__ = ["EvalResult", "Tally", "evaluate", "load_policy_model", "predict_samples", "split_mse", "split_tally"]
 
 
 @dataclass
@@ -82,20 +83,51 @@ def load_policy_model(path: Path) -> tuple[BehaviourCloning, dict]:
     return model.eval(), state
 
 
+def _predictions(model: BehaviourCloning, shards: Path, split: str, image_size: int, device: torch.device,
+                 batch_size: int, *, meta: bool = False) -> Iterator[tuple[torch.Tensor, torch.Tensor, dict]]:
+    """(predicted (B, 3), true (B, 3), batch) on the CPU, in the model's action space, for every valid action
+    of ``split`` in shard order; frames on the deterministic centre view."""
+    reader = readers.actions(readers.shard_urls(shards, split), shuffle=0, meta=meta).compose(
+        wds.batched(batch_size, collation_fn=readers.collate, partial=True))
+    for batch in reader:
+        x = center_view(batch["image"].to(device), image_size)
+        pred = model.policy(channels_last(x)).float().cpu()
+        yield pred, model.targets(batch["action"].to(device)).cpu(), batch
+
+
+@torch.no_grad()
+def split_tally(model: BehaviourCloning, shards: Path, split: str, image_size: int, device: torch.device,
+                batch_size: int) -> Tally:
+    """The errors of ``model`` over ``split``, evaluated in eval mode; the model's mode is restored after."""
+    was_training = model.training
+    model.eval()
+    try:
+        tally = Tally()
+        for pred, true, _ in _predictions(model, shards, split, image_size, device, batch_size):
+            tally.add(pred, true)
+        return tally
+    finally:
+        model.train(was_training)
+
+
+def split_mse(model: BehaviourCloning, shards: Path, split: str, image_size: int, device: torch.device,
+              batch_size: int) -> float:
+    """The action MSE of ``model`` on ``split`` (the ``play eval`` figure), e.g. BC's validation curve."""
+    tally = split_tally(model, shards, split, image_size, device, batch_size)
+    if tally.samples == 0:
+        raise ValueError(f"{shards}: split {split!r} has no sample with a valid action")
+    return tally.summary()["mse"]
+
+
 @torch.no_grad()
 def evaluate(config: EvalConfig) -> EvalResult:
     """Predict every valid action of ``config.split`` and tally errors overall and per recording."""
     model, state = load_policy_model(config.run)
     device = pick_device(config.device)
     model.to(device)
-    urls = readers.shard_urls(config.shards, config.split)
-    reader = readers.actions(urls, shuffle=0, meta=True).compose(
-        wds.batched(config.batch_size, collation_fn=readers.collate, partial=True))
     overall, per_recording, envs = Tally(), defaultdict(Tally), {}
-    for batch in reader:
-        x = center_view(batch["image"].to(device), int(state["image_size"]))
-        pred = model.policy(channels_last(x)).float().cpu()
-        true = model.targets(batch["action"]).cpu()
+    for pred, true, batch in _predictions(model, config.shards, config.split, int(state["image_size"]), device,
+                                          config.batch_size, meta=True):
         overall.add(pred, true)
         for i, meta in enumerate(batch["meta"]):
             per_recording[meta["recording_name"]].add(pred[i:i + 1], true[i:i + 1])

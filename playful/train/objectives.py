@@ -86,6 +86,12 @@ class BYOL(nn.Module):
         return loss, {}
 
     @torch.no_grad()
+    def reset_target(self) -> None:
+        """The target networks become copies of the online ones (after the online encoder was initialised)."""
+        self.target_encoder.load_state_dict(self.encoder.state_dict())
+        self.target_projector.load_state_dict(self.projector.state_dict())
+
+    @torch.no_grad()
     def update_target(self, tau: float) -> None:
         for online, target in ((self.encoder, self.target_encoder), (self.projector, self.target_projector)):
             for o, t in zip(online.parameters(), target.parameters()):

@@ -205,6 +205,14 @@ def test_task_kinds_codecs_and_fisheye(tmp_path, kind, codec, fisheye):
     truth = json.loads((folder / "GX010001.truth.json").read_text())
     assert truth["kind"] == kind and len(truth["objects"]) == (1 if kind == "push" else 2)
     assert (truth["target"] is not None) == (kind == "push")
+    positions = np.array(truth["object_positions"])  # (frames, objects, 3) world metres
+    assert positions.shape == (n, len(truth["objects"]), 3) and truth["frames"] == n
+    initial = np.array([np.array(o["initial_pose"])[:3, 3] for o in truth["objects"]])
+    assert np.allclose(positions[0], initial, atol=1e-5)
+    if kind == "push":
+        target = np.array(truth["target"]["pose"])[:3, 3]
+        start, end = (np.linalg.norm((positions[i, 0] - target)[:2]) for i in (0, -1))
+        assert end < start - 0.05, f"the pushed object should end nearer the target: {start:.3f} -> {end:.3f} m"
     if kind == "stack":
         assert grip[:, 1].min() < 0.5 and grip[:, 1].max() > 0.9  # it closes on the object and lets go
     intr = json.loads((folder / "GX010001.intrinsics.json").read_text())

@@ -7,6 +7,7 @@ import os
 import socket
 from pathlib import Path
 
+import pytest
 import torch
 import torch.multiprocessing as mp
 
@@ -52,6 +53,31 @@ def test_two_ranks_read_disjoint_shards_and_end_with_identical_weights(play_shar
     rows = [json.loads(line) for line in (tmp_path / "run" / "metrics.jsonl").read_text().splitlines()]
     assert [r["step"] for r in rows] == [1, 2, 3]  # rank 0 alone writes the run
     assert (tmp_path / "run" / "encoder.pt").exists()
+
+
+def _bc_rank(rank: int, world: int, port: int, shards: str, out: str, report: str) -> None:
+    os.environ.update(RANK=str(rank), LOCAL_RANK=str(rank), WORLD_SIZE=str(world), MASTER_ADDR="127.0.0.1",
+                      MASTER_PORT=str(port))
+    torch.set_num_threads(1)
+    from playful.train import train
+
+    train(TrainConfig(shards=shards, out=out, objective="bc", steps=2, batch_size=8, image_size=64, workers=0,
+                      shuffle=20, log_every=1, val_every=1))
+
+
+def test_two_ranks_validate_the_whole_val_split_once(play_shards, tmp_path):
+    from playful.train import EvalConfig, evaluate
+
+    manifest = json.loads((play_shards / "manifest.json").read_text())
+    assert sum(s["split"] == "val" for s in manifest["shards"]) == 1  # rank 0 scores all of val, rank 1 nothing
+    run = tmp_path / "run"
+    mp.start_processes(_bc_rank, args=(2, _free_port(), str(play_shards), str(run), str(tmp_path)), nprocs=2,
+                       join=True, start_method="spawn")
+    rows = [json.loads(line) for line in (run / "metrics.jsonl").read_text().splitlines()]
+    assert [(r["step"], "val_mse" in r) for r in rows] == [(1, True), (2, True)]
+    # the ranks' summed errors: the whole split's figure, as play eval finds it
+    assert rows[-1]["val_mse"] == pytest.approx(evaluate(EvalConfig(run=run, shards=play_shards, split="val")).mse,
+                                                rel=1e-5)
 
 
 def _refused_rank(rank: int, world: int, port: int, shards: str, out: str, report: str) -> None:

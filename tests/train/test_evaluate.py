@@ -60,3 +60,16 @@ def test_eval_errors_name_the_problem(bc_run, play_shards, tmp_path):
         evaluate(EvalConfig(run=bc_run, shards=play_shards, split="test"))
     with pytest.raises(ValueError, match="--split 'dev' is not valid"):
         EvalConfig(run=bc_run, split="dev")
+
+
+def test_split_mse_is_the_eval_figure_and_keeps_the_model_mode(bc_run, play_shards):
+    from playful.train.evaluation import split_mse
+
+    expected = evaluate(EvalConfig(run=bc_run, shards=play_shards, split="val")).mse
+    model, _ = load_policy_model(bc_run)
+    model.train()
+    assert split_mse(model, play_shards, "val", 64, torch.device("cpu"), 16) == pytest.approx(expected, rel=1e-6)
+    assert model.training and all(m.training for m in model.modules())
+    model.eval()
+    split_mse(model, play_shards, "val", 64, torch.device("cpu"), 16)
+    assert not model.training

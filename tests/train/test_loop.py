@@ -116,10 +116,9 @@ def test_bc_init_errors_name_the_file(play_shards, tmp_path):
     train(tiny(play_shards, pre, objective="ae", steps=1, layers=4))
     with pytest.raises(ValueError, match=r"encoder\.pt: pretrained 4 convs, but --layers is 3"):
         train(tiny(play_shards, tmp_path / "bc", objective="bc", init=str(pre)))
-    policy_dir = tmp_path / "bc2"
-    train(tiny(play_shards, policy_dir, objective="bc", steps=1))
-    with pytest.raises(ValueError, match=r"policy\.pt: format 'playful-policy', expected 'playful-encoder'"):
-        train(tiny(play_shards, tmp_path / "bc3", objective="bc", init=str(policy_dir / POLICY)))
+    with pytest.raises(ValueError, match=r"checkpoint\.pt: format 'playful-checkpoint', "
+                                         r"expected 'playful-encoder' or 'playful-policy'"):
+        train(tiny(play_shards, tmp_path / "bc3", objective="bc", init=str(pre / CHECKPOINT)))
 
 
 def test_imagenet_init_loads_a_torchvision_state_dict(play_shards, tmp_path):
@@ -142,6 +141,64 @@ def test_imagenet_init_loads_a_torchvision_state_dict(play_shards, tmp_path):
         train(tiny(play_shards, tmp_path / "x", objective="bc", init=f"imagenet:{tmp_path / 'none.pth'}"))
 
 
+def metrics(out) -> list[dict]:
+    return [json.loads(line) for line in (out / "metrics.jsonl").read_text().splitlines()]
+
+
+def test_bc_val_curve_is_logged_every_n_steps_and_at_the_last(play_shards, tmp_path):
+    from playful.train.evaluation import load_policy_model, split_mse
+
+    out = tmp_path / "bc"
+    modes = []
+    train(tiny(play_shards, out, objective="bc", steps=5, log_every=3, val_every=2),
+          on_step=lambda info: modes.append(info.model.training))
+    rows = metrics(out)
+    assert [(r["step"], sorted(r)) for r in rows] == [
+        (2, ["step", "val_mse"]),  # a validation step without a log row gets its own
+        (3, ["direction", "images_per_s", "loss", "lr", "mse", "seconds", "step"]),
+        (4, ["step", "val_mse"]),
+        (5, ["direction", "images_per_s", "loss", "lr", "mse", "seconds", "step", "val_mse"])]  # merged
+    assert modes == [True] * 5  # back in train mode after every validation
+    model, _ = load_policy_model(out)
+    assert rows[-1]["val_mse"] == pytest.approx(split_mse(model, play_shards, "val", 64, torch.device("cpu"), 8),
+                                                rel=1e-5)
+    assert rows[0]["val_mse"] > 0 and rows[0]["val_mse"] != rows[-1]["val_mse"]  # the curve moves as BC trains
+
+
+def test_validation_changes_neither_the_weights_nor_resume(play_shards, tmp_path):
+    plain = tmp_path / "plain"
+    train(tiny(play_shards, plain, objective="bc", steps=6, checkpoint_every=3))
+
+    class Killed(Exception):
+        pass
+
+    def kill_after_4(info):
+        if info.step == 4:
+            raise Killed
+
+    cut = tmp_path / "cut"
+    with pytest.raises(Killed):
+        train(tiny(play_shards, cut, objective="bc", steps=6, checkpoint_every=3, val_every=2), on_step=kill_after_4)
+    train(tiny(play_shards, cut, objective="bc", steps=6, checkpoint_every=3, val_every=2, resume=True))
+    a = load_state_file(plain / CHECKPOINT, "c")["model"]
+    b = load_state_file(cut / CHECKPOINT, "c")["model"]
+    assert a.keys() == b.keys() and all(torch.equal(a[k], b[k]) for k in a)
+    val = [(r["step"], "val_mse" in r) for r in metrics(cut)]
+    assert val == [(1, False), (2, True), (3, False), (4, True), (5, False), (6, True)]
+    assert [r["loss"] for r in metrics(cut)] == [r["loss"] for r in metrics(plain)]
+
+
+def test_shards_without_a_val_split_warn_once_and_train(synth_catalog, tmp_path, caplog):
+    from tests.helpers import build_shards
+
+    shards = build_shards(synth_catalog, tmp_path / "shards", val=0.0)
+    with caplog.at_level("WARNING", logger="playful.train.loop"):
+        train(tiny(shards, tmp_path / "bc", objective="bc", steps=3, val_every=1))
+    warnings = [r.getMessage() for r in caplog.records if r.name == "playful.train.loop"]
+    assert len(warnings) == 1 and "--val-every 1: no validation, no 'val' shards" in warnings[0]
+    assert all("val_mse" not in r for r in metrics(tmp_path / "bc")) and len(metrics(tmp_path / "bc")) == 3
+
+
 def test_too_large_a_batch_is_a_clear_error(play_shards, tmp_path):
     with pytest.raises(ValueError, match="gave no batch of 500"):
         train(tiny(play_shards, tmp_path / "run", objective="bc", batch_size=500))
@@ -157,8 +214,12 @@ def test_lr_schedule_warms_up_then_decays_to_zero():
 def test_config_errors_name_the_option():
     with pytest.raises(ValueError, match="--image-size 8 is not valid"):
         TrainConfig(image_size=8)
-    with pytest.raises(ValueError, match="--init 'x' applies to --objective bc"):
-        TrainConfig(init="x")
+    with pytest.raises(ValueError, match="--val-every 5 applies to --objective bc .* pass --val-every 0 for ae"):
+        TrainConfig(objective="ae", val_every=5)
+    with pytest.raises(ValueError, match="--val-every -1 is not valid: must be >= 0"):
+        TrainConfig(objective="bc", val_every=-1)
+    assert TrainConfig(init="runs/x").init == "runs/x"  # any objective may start from weights; checked at train()
+    assert TrainConfig().val_every == 0 and TrainConfig(objective="bc", val_every=5).val_every == 5
     with pytest.raises(ValueError, match="--device 'tpu' is not valid; choose one of auto, cpu, cuda"):
         TrainConfig(device="tpu")
     assert TrainConfig().steps == 4500 and TrainConfig(objective="bc").steps == 1000

@@ -1,0 +1,137 @@
+"""``report.md`` from ``results.json``'s dict: every figure printed here is read from it, none typed in."""
+
+from __future__ import annotations
+
+from playful.experiment.arms import ABLATIONS, ARMS
+
+__all__ = ["render"]
+
+VERDICT_MARK = {"reproduced": "**reproduced**", "not reproduced": "**not reproduced**",
+                "inconclusive": "inconclusive", "not run": "not run"}
+
+
+def _f(v, digits: int = 4) -> str:
+    return "—" if v is None else f"{v:.{digits}f}"
+
+
+def _ci(entry: dict, digits: int = 4) -> str:
+    if "estimate" not in entry:
+        return entry.get("unavailable") or _why_missing(entry)
+    if entry.get("low") is None:
+        return f"{_f(entry['estimate'], digits)} (1 seed, no CI)"
+    return f"{_f(entry['estimate'], digits)} [{_f(entry['low'], digits)}, {_f(entry['high'], digits)}]"
+
+
+def _why_missing(entry: dict) -> str:
+    reasons = {r["reason"] or r["status"] for r in entry.get("not_scored", [])}
+    return "; ".join(sorted(reasons)) or "—"
+
+
+def _arms(results: dict, ablation: str | None) -> list[str]:
+    seen = dict.fromkeys(c["arm"] for c in results["cells"])
+    return [a for a in seen if ARMS[a].ablation == ablation]
+
+
+def _table(results: dict, arms: list[str]) -> list[str]:
+    lines = ["| task | " + " | ".join(arms) + " |", "| --- |" + " --- |" * len(arms)]
+    for task, row in results["table"].items():
+        lines.append(f"| {task} | " + " | ".join(_ci(row.get(a, {})) for a in arms) + " |")
+    return lines
+
+
+def _against_bc(results: dict) -> list[str]:
+    lines = ["| task | arm | arm - BC, 95 % bootstrap CI over recordings and seeds | below zero: better than BC |",
+             "| --- | --- | --- | --- |"]
+    for task, row in results["against_bc"].items():
+        for arm, iv in row.items():
+            better = "yes" if iv.get("high") is not None and iv["high"] < 0 else \
+                "no, worse" if iv.get("low") is not None and iv["low"] > 0 else "undecided"
+            lines.append(f"| {task} | {arm} | {_ci(iv)} | {better if 'estimate' in iv else '—'} |")
+    return lines
+
+
+def _claims(results: dict) -> list[str]:
+    lines = ["| claim (paper) | verdict | evidence |", "| --- | --- | --- |"]
+    for c in results["claims"]:
+        lines.append(f"| {c['text']} | {VERDICT_MARK[c['verdict']]} | {c['detail'].replace('|', '/')} |")
+    return lines
+
+
+def _headroom(results: dict) -> list[str]:
+    lines = ["| task | oracle (true scene state) test MSE | mean action test MSE | BC train MSE | BC test MSE | "
+             "BC test - train (gap) |", "| --- | --- | --- | --- | --- | --- |"]
+    for task, h in results["headroom"].items():
+        oracle = h["oracle"].get("unavailable") or _f(h["oracle"].get("test_mse"))
+        lines.append(f"| {task} | {oracle} | {_f(h['mean_action']['test_mse'])} | {_ci(h.get('bc_train', {}))} | "
+                     f"{_ci(h.get('bc_test', {}))} | {_ci(h.get('bc_gap', {}))} |")
+    return lines
+
+
+def _probes(results: dict) -> list[str]:
+    probes = results["diagnostics"]["probes"]
+    names = list(dict.fromkeys(n for row in probes.values() for n in row))
+    lines = ["| encoder (frozen) | " + " | ".join(f"{t} test MSE" for t in probes) + " |",
+             "| --- |" + " --- |" * len(probes)]
+    for n in names:
+        cells = [probes[t].get(n, {}) for t in probes]
+        lines.append(f"| {n} | " + " | ".join(c.get("unavailable") or _f(c.get("test_mse")) for c in cells) + " |")
+    return lines
+
+
+def _weights(results: dict) -> list[str]:
+    lines = ["| run (seed 0) | " + " | ".join(f"conv{k}" for k in range(1, 6)) + " |", "| --- |" + " --- |" * 5]
+    for key, moved in results["diagnostics"]["weight_change"].items():
+        if "unavailable" in moved:
+            continue
+        lines.append(f"| {key} | " + " | ".join(_f(moved.get(f"conv{k}"), 3) for k in range(1, 6)) + " |")
+    return lines
+
+
+def _not_scored(results: dict) -> list[str]:
+    bad = [(k, r) for k, r in results["runs"].items() if r["status"] in ("failed", "blocked")]
+    if not bad:
+        return ["Every planned run finished."]
+    return ["| run | status | error |", "| --- | --- | --- |"] + \
+        [f"| {k} | {r['status']} | {str(r['error']).replace('|', '/')[:300]} |" for k, r in bad]
+
+
+def _data(results: dict) -> list[str]:
+    d = results["data"]
+    lines = ["| shard set | split | frames | recordings | environments |", "| --- | --- | --- | --- | --- |"]
+    for name, splits in d["sets"].items():
+        for split, s in splits.items():
+            lines.append(f"| {name} | {split} | {s['frames']} | {s['recordings']} | {', '.join(s['envs'])} |")
+    ratio = ", ".join(f"{t}: {r:.1f}x" for t, r in d["play_to_demo_frames"].items())
+    return lines + ["", f"Play train frames against each task set's train frames: {ratio}; "
+                        f"play from {d['play_envs']} environments."]
+
+
+def render(results: dict) -> str:
+    e = results["experiment"]
+    table_arms = _arms(results, None)
+    out = ["# play experiment", "",
+           f"Preset `{e['config']['preset']}`, {e['config']['seeds']} seed(s), on {e['device']}, "
+           f"{e['hours']:.2f} h. Test MSE of the BC policies on held-out demonstrations in environments seen in no "
+           "play recording and no training demonstration, in the shards' normalised action space (lower is "
+           "better); mean over seeds with its 95 % t-interval in brackets. A seed varies the training "
+           "(initialisation, batch order, augmentation), never the data.", "",
+           "## The paper's claims", "", *_claims(results), "",
+           "## Table 1", "", *_table(results, table_arms), "", "## Against BC", "", *_against_bc(results), "",
+           "## Headroom", "",
+           "The oracle regresses the action from the true scene state (objects and target in the camera frame, "
+           "gripper), the floor no image model can beat; the mean action is what ignoring the image scores.", "",
+           *_headroom(results), ""]
+    for name in ABLATIONS:
+        arms = _arms(results, name)
+        if arms:
+            out += [f"## Ablation: {name}", "", *_table(results, arms), ""]
+            if f"ablation-{name}" in results["figures"]:
+                out += [f"![{name}]({results['figures'][f'ablation-{name}']})", ""]
+    out += ["## Diagnostics", "", "Linear probe: ridge regression from frozen pooled features to the action "
+            "(penalty chosen on the validation split).", "", *_probes(results), "",
+            "How far each run moved its conv weights, ||w_end - w_start|| / ||w_start||:", "", *_weights(results), ""]
+    out += [f"![{n}]({f})" for n, f in results["figures"].items() if not n.startswith("ablation")]
+    out += ["", "## Runs not scored", "", *_not_scored(results), "", "## Data", "", *_data(results), "",
+            "## Reproduce", "", f"    {e['command']}", "",
+            f"git {e['git']}; {e['machine']}; Python {e['python']}, torch {e['torch']}.", ""]
+    return "\n".join(out)

@@ -1,0 +1,61 @@
+"""Ridge regression with its penalty chosen on a validation set: the probe's and the oracle's regressor.
+
+Features are standardised with the train split's mean and spread; the bias is not
+penalised. ``fit_ridge`` tries every penalty of ``PENALTIES`` on the train split and
+keeps the one with the lowest validation MSE, so no test number ever chooses anything.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+__all__ = ["PENALTIES", "Ridge", "fit_ridge", "mse"]
+
+PENALTIES = tuple(10.0 ** k for k in range(-4, 5))  # relative to the number of train samples
+
+
+def mse(pred: np.ndarray, true: np.ndarray) -> float:
+    """Mean over samples and action components, as ``play eval`` reports it."""
+    return float(np.square(np.asarray(pred, np.float64) - np.asarray(true, np.float64)).mean())
+
+
+@dataclass(frozen=True)
+class Ridge:
+    mean: np.ndarray     # (D,) feature mean on train
+    scale: np.ndarray    # (D,) feature spread on train (1 where constant)
+    weights: np.ndarray  # (D, K)
+    bias: np.ndarray     # (K,)
+    penalty: float
+    val_mse: float
+
+    def predict(self, x: np.ndarray) -> np.ndarray:
+        return ((np.asarray(x, np.float64) - self.mean) / self.scale) @ self.weights + self.bias
+
+
+def _solve(z: np.ndarray, y: np.ndarray, penalty: float) -> tuple[np.ndarray, np.ndarray]:
+    y_mean = y.mean(axis=0)
+    gram = z.T @ z + penalty * len(z) * np.eye(z.shape[1])
+    return np.linalg.solve(gram, z.T @ (y - y_mean)), y_mean
+
+
+def fit_ridge(x_train: np.ndarray, y_train: np.ndarray, x_val: np.ndarray, y_val: np.ndarray,
+              penalties: tuple[float, ...] = PENALTIES) -> Ridge:
+    """The ridge fit on train whose penalty scores best on val."""
+    x_train, y_train = np.asarray(x_train, np.float64), np.asarray(y_train, np.float64)
+    if len(x_train) < 2 or len(x_val) < 1:
+        raise ValueError(f"ridge needs at least 2 train and 1 validation samples, got {len(x_train)} and "
+                         f"{len(x_val)}")
+    mean = x_train.mean(axis=0)
+    scale = x_train.std(axis=0)
+    scale = np.where(scale > 1e-12, scale, 1.0)
+    z = (x_train - mean) / scale
+    best = None
+    for penalty in penalties:
+        weights, bias = _solve(z, y_train, penalty)
+        fit = Ridge(mean, scale, weights, bias, penalty, 0.0)
+        score = mse(fit.predict(x_val), y_val)
+        if best is None or score < best.val_mse:
+            best = Ridge(mean, scale, weights, bias, penalty, score)
+    return best
