@@ -14,14 +14,14 @@ from rich.text import Text
 from rich.table import Table
 
 from playful import __version__
-from playful.experiment.config import ExperimentConfig
+from playful.experiment.config import ExperimentConfig  # the dataclasses' fields are the flags' defaults
+from playful.train.config import TrainConfig
 
 
 def _default(config_class, name: str):
     """A config field's default: the dataclass is the one source of every default."""
     return config_class.__dataclass_fields__[name].default
 
-from playful.train.config import TrainConfig  # its fields are play train's defaults
 
 app = typer.Typer(
     help="playful: turn play videos into pose-labelled training data, train representations and policies on it, and make a synthetic GoPro world to test it all on.",

@@ -36,6 +36,7 @@ SHARD_SETS = (*PLAY_SETS, *TASKS, *(f"{t}-2x" for t in TASKS))
 SYNTH_DONE = "synth.json"
 SOURCE_FILE = "source.json"
 PLAY_VAL = 0.1
+DEMO_SECONDS = 10.0  # the longest a demonstration may last (a push or a stack takes about 3-8 s)
 
 
 @dataclass(frozen=True)
@@ -57,9 +58,9 @@ def synthesize(bench: BenchmarkConfig, videos: Path, on_stage: Callable[[str], N
     n_play = len(bench.play_envs) * bench.play_recordings
     parts = [("play", "play", n_play, bench.play_envs, 1, bench.play_seconds)]
     for k, task in enumerate(TASKS):
-        parts += [(f"{task}/train", task, bench.demos, bench.train_envs, 1, 10.0),
-                  (f"{task}/test", task, bench.test_demos, bench.test_envs, 2 * bench.demos + 1, 10.0),
-                  (f"{task}-2x/train", task, bench.demos, bench.train_envs, bench.demos + 1, 10.0)]
+        parts += [(f"{task}/train", task, bench.demos, bench.train_envs, 1, DEMO_SECONDS),
+                  (f"{task}/test", task, bench.test_demos, bench.test_envs, 2 * bench.demos + 1, DEMO_SECONDS),
+                  (f"{task}-2x/train", task, bench.demos, bench.train_envs, bench.demos + 1, DEMO_SECONDS)]
     for seed_offset, (folder, kind, count, envs, first, seconds) in enumerate(parts):
         out = videos / folder
         if (out / SYNTH_DONE).exists():

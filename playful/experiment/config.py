@@ -96,7 +96,7 @@ PRESETS: dict[str, Preset] = {
         Budget(image_size=224, batch_size=64, pretrain_steps=4500, bc_steps=1000, val_every=50,
                checkpoint_every=500),
         BenchmarkConfig(play_envs=_BUILTIN + _MORE, train_envs=_BUILTIN[:5], test_envs=_UNSEEN,
-                        play_recordings=2, play_seconds=160.0, demos=50, test_demos=40, size=256),
+                        play_recordings=2, play_seconds=160.0, demos=28, test_demos=20, size=256),
         seeds=3, arms=TABLE_ARMS, ablations=tuple(ABLATIONS)),
 }
 

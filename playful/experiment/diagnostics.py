@@ -12,6 +12,7 @@
 
 from __future__ import annotations
 
+import json
 import logging
 from pathlib import Path
 
@@ -19,6 +20,7 @@ import numpy as np
 import pyarrow.parquet as pq
 import torch
 
+from playful.ingest.catalog import write_json_atomic
 from playful.shards.format import INDEX_FILE
 from playful.train.encoder import CONV_INDEX
 
@@ -51,17 +53,30 @@ def oracle_floor(shards: Path, videos: Path | None) -> dict:
 
 
 def probes(shards: Path, encoders: dict[str, tuple[str, object]], image_size: int) -> dict[str, dict]:
-    """Name -> linear-probe result for each encoder spec: ("random", layers), ("file", path), ("imagenet", path)."""
+    """Name -> linear-probe result for each encoder spec: ("random", layers), ("file", path), ("imagenet", path).
+
+    A pretrained encoder's probe is cached beside it (``probe-<set>.json``) until the file changes."""
     from playful.experiment.probe import encoder_from_file, imagenet_encoder, linear_probe, random_encoder
 
     results = {}
     for name, (kind, arg) in encoders.items():
+        cache = Path(arg).with_name(f"probe-{Path(shards).name}.json") if kind == "file" else None
+        key = {"shards": str(shards), "image_size": image_size,
+               "encoder_mtime_ns": Path(arg).stat().st_mtime_ns if cache is not None else None}
+        if cache is not None and cache.is_file():
+            saved = json.loads(cache.read_text())
+            if saved.get("key") == key:
+                results[name] = saved["probe"]
+                continue
         try:
             encoder = (random_encoder(arg, 0) if kind == "random" else encoder_from_file(arg) if kind == "file"
                        else imagenet_encoder(arg, 3))
             results[name] = linear_probe(encoder, shards, image_size=image_size).to_json_dict()
         except (ValueError, OSError) as err:
             results[name] = {"unavailable": f"n/a: {err}"}
+            continue
+        if cache is not None:
+            write_json_atomic(cache, {"key": key, "probe": results[name]})
     return results
 
 

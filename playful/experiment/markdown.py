@@ -33,10 +33,19 @@ def _arms(results: dict, ablation: str | None) -> list[str]:
 
 
 def _table(results: dict, arms: list[str]) -> list[str]:
+    """Arms as columns, tasks as rows; an n/a cell points to its reason, written once below the table."""
     lines = ["| task | " + " | ".join(arms) + " |", "| --- |" + " --- |" * len(arms)]
+    notes: list[str] = []
     for task, row in results["table"].items():
-        lines.append(f"| {task} | " + " | ".join(_ci(row.get(a, {})) for a in arms) + " |")
-    return lines
+        cells = []
+        for arm in arms:
+            text = _ci(row.get(arm, {}))
+            if text.startswith("n/a"):
+                notes += [text] if text not in notes else []
+                text = f"n/a ({notes.index(text) + 1})"
+            cells.append(text)
+        lines.append(f"| {task} | " + " | ".join(cells) + " |")
+    return lines + ([""] + [f"({k}) {note}" for k, note in enumerate(notes, 1)] if notes else [])
 
 
 def _against_bc(results: dict) -> list[str]:
@@ -53,7 +62,10 @@ def _against_bc(results: dict) -> list[str]:
 def _claims(results: dict) -> list[str]:
     lines = ["| claim (paper) | verdict | evidence |", "| --- | --- | --- |"]
     for c in results["claims"]:
-        lines.append(f"| {c['text']} | {VERDICT_MARK[c['verdict']]} | {c['detail'].replace('|', '/')} |")
+        parts = "; ".join(f"{p['task']}: {p['reason']} ({p['verdict']})" for p in c["parts"]
+                          if p["verdict"] != "not run")
+        evidence = f"{c['detail']}. {parts}" if parts else c["detail"]
+        lines.append(f"| {c['text']} | {VERDICT_MARK[c['verdict']]} | {evidence.replace('|', '/')} |")
     return lines
 
 
@@ -64,6 +76,15 @@ def _headroom(results: dict) -> list[str]:
         oracle = h["oracle"].get("unavailable") or _f(h["oracle"].get("test_mse"))
         lines.append(f"| {task} | {oracle} | {_f(h['mean_action']['test_mse'])} | {_ci(h.get('bc_train', {}))} | "
                      f"{_ci(h.get('bc_test', {}))} | {_ci(h.get('bc_gap', {}))} |")
+    lines.append("")
+    for task, h in results["headroom"].items():
+        if "bc_share_of_headroom" in h:
+            gap = h["bc_gap"]
+            where = "lies above zero" if gap.get("low") is not None and gap["low"] > 0 else \
+                "lies below zero" if gap.get("high") is not None and gap["high"] < 0 else "includes zero"
+            lines.append(f"- {task}: BC from scratch is {h['bc_above_oracle']:.4f} above the oracle floor; it has "
+                         f"closed {100 * h['bc_share_of_headroom']:.0f} % of the distance from the mean action "
+                         f"to the floor. The CI of its test - train gap {where}.")
     return lines
 
 

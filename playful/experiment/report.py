@@ -8,6 +8,7 @@ the data and the weights (``diagnostics.py``).
 
 from __future__ import annotations
 
+import json
 import logging
 import platform
 import subprocess
@@ -44,8 +45,11 @@ def write_report(config, data, plan, outcomes, *, seconds: float) -> dict:
     }
     results["diagnostics"] = _diagnostics(config, data, plan, outcomes, scores)
     results["figures"] = _figures(config, data, plan, outcomes, scores, results["table"])
+    results = json.loads(json.dumps(results))  # what the API returns is what results.json holds
     write_json_atomic(config.out / "results.json", results)
-    (config.out / "report.md").write_text(render(results))
+    partial = config.out / "report.md.partial"
+    partial.write_text(render(results))
+    partial.replace(config.out / "report.md")
     return results
 
 
@@ -136,6 +140,12 @@ def _headroom(config, data, scores) -> dict:
             entry["bc_test"] = mean_ci([s.test_mse for s in bc]).to_json_dict()
             entry["bc_train"] = mean_ci([s.train_mse for s in bc]).to_json_dict()
             entry["bc_gap"] = mean_ci([s.test_mse - s.train_mse for s in bc]).to_json_dict()
+            floor, ignore = entry["oracle"].get("test_mse"), entry["mean_action"]["test_mse"]
+            if floor is not None and ignore > floor:
+                bc_test = entry["bc_test"]["estimate"]
+                # 0: BC scores as ignoring the image does; 1: as the oracle does.
+                entry["bc_share_of_headroom"] = (ignore - bc_test) / (ignore - floor)
+                entry["bc_above_oracle"] = bc_test - floor
         out[task] = entry
     return out
 

@@ -34,12 +34,6 @@ class Ridge:
         return ((np.asarray(x, np.float64) - self.mean) / self.scale) @ self.weights + self.bias
 
 
-def _solve(z: np.ndarray, y: np.ndarray, penalty: float) -> tuple[np.ndarray, np.ndarray]:
-    y_mean = y.mean(axis=0)
-    gram = z.T @ z + penalty * len(z) * np.eye(z.shape[1])
-    return np.linalg.solve(gram, z.T @ (y - y_mean)), y_mean
-
-
 def fit_ridge(x_train: np.ndarray, y_train: np.ndarray, x_val: np.ndarray, y_val: np.ndarray,
               penalties: tuple[float, ...] = PENALTIES) -> Ridge:
     """The ridge fit on train whose penalty scores best on val."""
@@ -51,9 +45,13 @@ def fit_ridge(x_train: np.ndarray, y_train: np.ndarray, x_val: np.ndarray, y_val
     scale = x_train.std(axis=0)
     scale = np.where(scale > 1e-12, scale, 1.0)
     z = (x_train - mean) / scale
+    bias = y_train.mean(axis=0)
+    # One eigendecomposition of the Gram matrix serves every penalty.
+    eigenvalues, vectors = np.linalg.eigh(z.T @ z)
+    projected = vectors.T @ (z.T @ (y_train - bias))
     best = None
     for penalty in penalties:
-        weights, bias = _solve(z, y_train, penalty)
+        weights = vectors @ (projected / (eigenvalues + penalty * len(z))[:, None])
         fit = Ridge(mean, scale, weights, bias, penalty, 0.0)
         score = mse(fit.predict(x_val), y_val)
         if best is None or score < best.val_mse:
