@@ -6,6 +6,8 @@
   model can beat; only where the videos carry synthetic truth.
 * ``probes``: ridge from frozen features to the action, for a random encoder, every
   pretrained one (seed 0) and the ImageNet one when given.
+* ``levelled``: whether a curve has stopped falling, the mean of its last fifth of
+  steps against the fifth before (pretraining loss; BC's validation MSE).
 * ``weight_change``: how far pretraining and BC moved each conv, relative to where
   the run started (``||w_end - w_start|| / ||w_start||``).
 """
@@ -26,7 +28,7 @@ from playful.train.encoder import CONV_INDEX
 
 log = logging.getLogger(__name__)
 
-__all__ = ["mean_action", "oracle_floor", "probes", "run_weight_change", "weight_change"]
+__all__ = ["levelled", "mean_action", "oracle_floor", "probes", "run_weight_change", "weight_change"]
 
 
 def mean_action(shards: Path) -> dict:
@@ -106,3 +108,18 @@ def run_weight_change(config) -> dict[str, float]:
     if pretraining:
         return weight_change(start, end["state_dict"], start_prefix="encoder.features.", end_prefix="features.")
     return weight_change(start, end["state_dict"], start_prefix="policy.features.", end_prefix="policy.features.")
+
+
+def levelled(rows: list[dict], key: str) -> dict:
+    """{"before", "last", "change"}: ``key``'s mean over the last fifth of the logged steps, the fifth before,
+    and their relative change (near 0: levelled off; negative: still falling)."""
+    points = [(r["step"], r[key]) for r in rows if key in r]
+    if len(points) < 5:
+        return {"unavailable": f"{len(points)} logged value(s) of {key}, 5 needed"}
+    end = points[-1][0]
+    last = [v for step, v in points if step > 0.8 * end]
+    before = [v for step, v in points if 0.6 * end < step <= 0.8 * end]
+    if not last or not before:
+        return {"unavailable": f"too few logged values of {key} in the last two fifths"}
+    b, a = float(np.mean(before)), float(np.mean(last))
+    return {"before": b, "last": a, "change": (a - b) / abs(b) if b else float("nan")}

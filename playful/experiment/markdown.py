@@ -108,6 +108,19 @@ def _weights(results: dict) -> list[str]:
     return lines
 
 
+def _levelled(results: dict) -> list[str]:
+    """Per arm (pretraining objective or BC arm x task): the curves' relative change over the last fifth."""
+    groups: dict[str, list[float]] = {}
+    for key, c in results["diagnostics"].get("levelled", {}).items():
+        if "change" in c:
+            groups.setdefault(f"{key.rsplit('-', 2)[0]} ({c['metric']})", []).append(c["change"])
+    lines = ["| runs (curve) | seeds | change of the last fifth of steps against the fifth before |",
+             "| --- | --- | --- |"]
+    for name, changes in groups.items():
+        lines.append(f"| {name} | {len(changes)} | " + ", ".join(f"{100 * v:+.1f} %" for v in changes) + " |")
+    return lines
+
+
 def _not_scored(results: dict) -> list[str]:
     bad = [(k, r) for k, r in results["runs"].items() if r["status"] in ("failed", "blocked")]
     if not bad:
@@ -150,7 +163,9 @@ def render(results: dict) -> str:
                 out += [f"![{name}]({results['figures'][f'ablation-{name}']})", ""]
     out += ["## Diagnostics", "", "Linear probe: ridge regression from frozen pooled features to the action "
             "(penalty chosen on the validation split).", "", *_probes(results), "",
-            "How far each run moved its conv weights, ||w_end - w_start|| / ||w_start||:", "", *_weights(results), ""]
+            "How far each run moved its conv weights, ||w_end - w_start|| / ||w_start||:", "", *_weights(results), "",
+            "Whether the curves have levelled off: the pretraining loss and BC's validation MSE, mean over the last "
+            "fifth of the steps against the fifth before (negative: still falling).", "", *_levelled(results), ""]
     out += [f"![{n}]({f})" for n, f in results["figures"].items() if not n.startswith("ablation")]
     out += ["", "## Runs not scored", "", *_not_scored(results), "", "## Data", "", *_data(results), "",
             "## Reproduce", "", f"    {e['command']}", "",

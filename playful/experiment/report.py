@@ -23,6 +23,7 @@ from playful.experiment.scores import arm_results, score_cells
 from playful.experiment.stats import mean_ci
 from playful.ingest.catalog import write_json_atomic
 from playful.train.report import write_png
+from playful.train.run_dir import read_metrics
 
 log = logging.getLogger(__name__)
 
@@ -179,7 +180,12 @@ def _diagnostics(config, data, plan, outcomes, scores) -> dict:
                 moved[key] = diagnostics.run_weight_change(spec.config)
             except (ValueError, OSError, KeyError) as err:
                 moved[key] = {"unavailable": str(err)}
-    return {"probes": probes, "weight_change": moved}
+    curves = {}
+    for key, spec in plan.runs.items():
+        if outcomes[key].status in ("trained", "finished before"):
+            metric = "val_mse" if spec.config.objective == "bc" else "loss"
+            curves[key] = {"metric": metric, **diagnostics.levelled(read_metrics(spec.config.out), metric)}
+    return {"probes": probes, "weight_change": moved, "levelled": curves}
 
 
 def _figures(config, data, plan, outcomes, scores, table) -> dict[str, str]:
