@@ -58,12 +58,12 @@ def probes(shards: Path, encoders: dict[str, tuple[str, object]], image_size: in
     """Name -> linear-probe result for each encoder spec: ("random", layers), ("file", path), ("imagenet", path).
 
     A pretrained encoder's probe is cached beside it (``probe-<set>.json``) until the file changes."""
-    from playful.experiment.probe import encoder_from_file, imagenet_encoder, linear_probe, random_encoder
+    from playful.experiment.probe import METHOD, encoder_from_file, imagenet_encoder, linear_probe, random_encoder
 
     results = {}
     for name, (kind, arg) in encoders.items():
         cache = Path(arg).with_name(f"probe-{Path(shards).name}.json") if kind == "file" else None
-        key = {"shards": str(shards), "image_size": image_size,
+        key = {"method": METHOD, "shards": str(shards), "image_size": image_size,
                "encoder_mtime_ns": Path(arg).stat().st_mtime_ns if cache is not None else None}
         if cache is not None and cache.is_file():
             saved = json.loads(cache.read_text())

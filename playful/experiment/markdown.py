@@ -32,11 +32,11 @@ def _arms(results: dict, ablation: str | None) -> list[str]:
     return [a for a in seen if ARMS[a].ablation == ablation]
 
 
-def _table(results: dict, arms: list[str]) -> list[str]:
+def _table(results: dict, arms: list[str], table: str = "table") -> list[str]:
     """Arms as columns, tasks as rows; an n/a cell points to its reason, written once below the table."""
     lines = ["| task | " + " | ".join(arms) + " |", "| --- |" + " --- |" * len(arms)]
     notes: list[str] = []
-    for task, row in results["table"].items():
+    for task, row in results[table].items():
         cells = []
         for arm in arms:
             text = _ci(row.get(arm, {}))
@@ -150,7 +150,10 @@ def render(results: dict) -> str:
            "better); mean over seeds with its 95 % t-interval in brackets. A seed varies the training "
            "(initialisation, batch order, augmentation), never the data.", "",
            "## The paper's claims", "", *_claims(results), "",
-           "## Table 1", "", *_table(results, table_arms), "", "## Against BC", "", *_against_bc(results), "",
+           "## Table 1", "", *_table(results, table_arms), "",
+           "The same policies on the validation split, held-out demonstrations in the training rooms (BC's "
+           "validation MSE at its last step):", "", *_table(results, table_arms, "table_val"), "",
+           "## Against BC", "", *_against_bc(results), "",
            "## Headroom", "",
            "The oracle regresses the action from the true scene state (objects and target in the camera frame, "
            "gripper), the floor no image model can beat; the mean action is what ignoring the image scores.", "",

@@ -3,7 +3,9 @@
 It asks how much of the action a representation makes linearly readable before any
 fine-tuning, for a random encoder (the reference), each pretrained one and the
 ImageNet one. Frames are the deterministic centre view ``play eval`` uses; the
-penalty is chosen on the val split and the test split is scored once.
+features are centred and scaled by one overall spread (so a unit nearly constant in
+the training rooms cannot dominate in unseen ones); the penalty is chosen on the val
+split and the test split is scored once.
 """
 
 from __future__ import annotations
@@ -22,7 +24,9 @@ from playful.train.checkpoint import init_convs
 from playful.train.encoder import AlexNetEncoder, load_state_file
 from playful.train.objectives import channels_last
 
-__all__ = ["ProbeResult", "encoder_from_file", "features", "imagenet_encoder", "linear_probe", "random_encoder"]
+__all__ = ["METHOD", "ProbeResult", "encoder_from_file", "features", "imagenet_encoder", "linear_probe", "random_encoder"]
+
+METHOD = "ridge, centred, one overall scale, penalty on val"  # part of a cached probe's key
 
 
 @dataclass(frozen=True)
@@ -81,7 +85,7 @@ def linear_probe(encoder: torch.nn.Module, shards: Path, *, image_size: int) -> 
     """Ridge on the train split's features, penalty chosen on val, scored on test."""
     encoder = encoder.eval()
     data = {split: features(encoder, shards, split, image_size=image_size) for split in ("train", "val", "test")}
-    fit = fit_ridge(*data["train"], *data["val"])
+    fit = fit_ridge(*data["train"], *data["val"], per_feature=False)
     scores = {split: mse(fit.predict(x), y) for split, (x, y) in data.items()}
     return ProbeResult(scores["train"], scores["val"], scores["test"], fit.penalty, data["train"][0].shape[1],
                        {split: len(y) for split, (_, y) in data.items()})

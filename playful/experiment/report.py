@@ -40,6 +40,7 @@ def write_report(config, data, plan, outcomes, *, seconds: float) -> dict:
         "runs": {k: {**asdict(o), "objective": plan.runs[k].config.objective} for k, o in outcomes.items()},
         "cells": [s.to_json_dict() for s in scores],
         "table": _table(config, scores),
+        "table_val": _table(config, scores, "val_mse"),
         "against_bc": _against_bc(arms),
         "claims": [c.to_json_dict() for c in evaluate_claims(arms)],
         "headroom": _headroom(config, data, scores),
@@ -101,13 +102,14 @@ def _data_summary(data) -> dict:
             "play_envs": len(sets.get("play", {}).get("train", {}).get("envs", []))}
 
 
-def _table(config, scores) -> dict:
-    """task -> arm -> mean test MSE with its 95 % t-interval over the seeds that scored, and what did not."""
+def _table(config, scores, field: str = "test_mse") -> dict:
+    """task -> arm -> mean ``field`` (test or val MSE) with its 95 % t-interval over the seeds that scored,
+    and what did not."""
     table: dict[str, dict] = {}
     for task in config.tasks:
         for arm in dict.fromkeys(s.arm for s in scores):
             cells = [s for s in scores if s.task == task and s.arm == arm]
-            ok = [s.test_mse for s in cells if s.status == "ok"]
+            ok = [getattr(s, field) for s in cells if s.status == "ok" and getattr(s, field) is not None]
             entry = {"not_scored": [{"seed": s.seed, "status": s.status, "reason": s.reason}
                                     for s in cells if s.status != "ok"]}
             if ok:

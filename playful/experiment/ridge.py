@@ -1,7 +1,9 @@
 """Ridge regression with its penalty chosen on a validation set: the probe's and the oracle's regressor.
 
-Features are standardised with the train split's mean and spread; the bias is not
-penalised. ``fit_ridge`` tries every penalty of ``PENALTIES`` on the train split and
+Features are centred on the train split's mean and scaled, per feature (``per_feature``,
+for states whose parts have different units) or all by one overall spread (for a
+network's features, where a unit nearly constant on train must not be blown up on
+other rooms); the bias is not penalised. ``fit_ridge`` tries every penalty of ``PENALTIES`` on the train split and
 keeps the one with the lowest validation MSE, so no test number ever chooses anything.
 """
 
@@ -35,15 +37,19 @@ class Ridge:
 
 
 def fit_ridge(x_train: np.ndarray, y_train: np.ndarray, x_val: np.ndarray, y_val: np.ndarray,
-              penalties: tuple[float, ...] = PENALTIES) -> Ridge:
+              penalties: tuple[float, ...] = PENALTIES, *, per_feature: bool = True) -> Ridge:
     """The ridge fit on train whose penalty scores best on val."""
     x_train, y_train = np.asarray(x_train, np.float64), np.asarray(y_train, np.float64)
     if len(x_train) < 2 or len(x_val) < 1:
         raise ValueError(f"ridge needs at least 2 train and 1 validation samples, got {len(x_train)} and "
                          f"{len(x_val)}")
     mean = x_train.mean(axis=0)
-    scale = x_train.std(axis=0)
-    scale = np.where(scale > 1e-12, scale, 1.0)
+    spread = x_train.std(axis=0)
+    if per_feature:
+        scale = np.where(spread > 1e-12, spread, 1.0)
+    else:
+        overall = float(np.sqrt(np.mean(np.square(spread))))
+        scale = np.full_like(spread, overall if overall > 1e-12 else 1.0)
     z = (x_train - mean) / scale
     bias = y_train.mean(axis=0)
     # One eigendecomposition of the Gram matrix serves every penalty.

@@ -26,3 +26,13 @@ def test_ridge_on_pure_noise_shrinks_to_the_mean():
 def test_ridge_refuses_too_few_samples():
     with pytest.raises(ValueError, match="at least 2 train"):
         fit_ridge(np.zeros((1, 2)), np.zeros((1, 3)), np.zeros((1, 2)), np.zeros((1, 3)))
+
+
+def test_one_overall_scale_keeps_a_nearly_constant_feature_small_off_distribution():
+    rng = np.random.default_rng(2)
+    x = np.c_[rng.normal(size=200), 1e-6 * rng.normal(size=200)]  # the second unit barely moves on train
+    y = x[:, :1] @ np.ones((1, 3))
+    shifted = np.array([[0.0, 1.0]])  # where it does move: another room
+    per_feature = fit_ridge(x[:150], y[:150], x[150:], y[150:]).predict(shifted)
+    overall = fit_ridge(x[:150], y[:150], x[150:], y[150:], per_feature=False).predict(shifted)
+    assert np.abs(overall).max() < 1.0 < np.abs(per_feature).max()
