@@ -24,7 +24,8 @@ from playful.train.checkpoint import init_convs
 from playful.train.encoder import AlexNetEncoder, load_state_file
 from playful.train.objectives import channels_last
 
-__all__ = ["METHOD", "ProbeResult", "encoder_from_file", "features", "imagenet_encoder", "linear_probe", "random_encoder"]
+__all__ = ["METHOD", "ProbeResult", "encoder_from_file", "features", "imagenet_encoder", "linear_probe",
+           "random_encoder"]
 
 METHOD = "ridge, centred, one overall scale, penalty on val"  # part of a cached probe's key
 

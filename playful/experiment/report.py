@@ -45,6 +45,9 @@ def write_report(config, data, plan, outcomes, *, seconds: float) -> dict:
         "claims": [c.to_json_dict() for c in evaluate_claims(arms)],
         "headroom": _headroom(config, data, scores),
     }
+    results["experiment"]["train_hours"] = round(sum(
+        rows[-1].get("seconds", 0.0) for rows in (read_metrics(plan.runs[k].config.out) for k, o in outcomes.items()
+                                                  if o.status in ("trained", "finished before")) if rows) / 3600, 3)
     results["diagnostics"] = _diagnostics(config, data, plan, outcomes, scores)
     results["figures"] = _figures(config, data, plan, outcomes, scores, results["table"])
     results = json.loads(json.dumps(results))  # what the API returns is what results.json holds
