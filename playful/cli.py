@@ -113,24 +113,41 @@ def ingest(
     workers: int = typer.Option(0, help="Worker processes; 0 means one per CPU core."),
     decode_threads: int = typer.Option(0, help="Decoder threads per worker; 0 shares the cores among the workers."),
     overwrite: bool = typer.Option(False, help="Re-ingest recordings already in the catalog, or rebuild a catalog made with other settings."),
+    wait: bool = typer.Option(True, "--wait/--no-wait", help="When another play ingest is writing OUT, wait for it to finish; --no-wait exits 2 instead, naming its pid."),
     quiet: bool = typer.Option(False, "--quiet", "-q", help="No progress bar or summary."),
 ) -> None:
     """Decode videos into a pose-labelled Parquet frame catalog (resumable; bad files are reported, not fatal)."""
+    from contextlib import ExitStack
+
     from playful.ingest import IngestConfig
-    from playful.ingest.runner import plan_ingest, run_plan
+    from playful.ingest.lock import describe_holder
+    from playful.ingest.runner import find_recordings, no_videos_message, plan_ingest, run_plan, writing
+
+    def waiting(holder: int | None) -> None:
+        console.print(f"catalog {escape(str(out))} is being written by {describe_holder(holder)}; waiting for it "
+                      "to finish (Ctrl-C to stop, --no-wait to exit instead)", soft_wrap=True)
 
     try:
         config = IngestConfig(videos=videos, out=out, fps=fps, size=size, poses=poses, action_norm=action_norm,
                               task=task, env=env, workers=workers, decode_threads=decode_threads,
                               overwrite=overwrite, calib=calib, mask=mask, vo_fps=vo_fps, vo_size=vo_size,
-                              vo_imu=vo_imu)
-        plan = plan_ingest(config)
+                              vo_imu=vo_imu, wait=wait)
+        recordings = find_recordings(config)
     except ValueError as err:
         fail(str(err))
-    with _progress(quiet, frames=True) as progress:
-        n = len(plan.todo)
-        bar = progress.add_task(f"ingest {n} recording{'s' if n != 1 else ''}", total=max(1, plan.estimated_frames))
-        summary = run_plan(plan, on_frames=lambda n: progress.advance(bar, n))
+    if not recordings:
+        console.print(f"[yellow]warning:[/] {escape(no_videos_message(config.videos))}", soft_wrap=True)
+        raise typer.Exit(1)
+    with ExitStack() as held:  # the catalog's lock, from planning to the last row
+        try:
+            held.enter_context(writing(config, on_wait=waiting))
+            plan = plan_ingest(config, recordings)
+        except ValueError as err:
+            fail(str(err))
+        with _progress(quiet, frames=True) as progress:
+            n = len(plan.todo)
+            bar = progress.add_task(f"ingest {n} recording{'s' if n != 1 else ''}", total=max(1, plan.estimated_frames))
+            summary = run_plan(plan, on_frames=lambda n: progress.advance(bar, n))
     if not quiet:
         _ingest_summary(summary)
     if summary.failed:
@@ -220,15 +237,23 @@ def shard(
 @app.command()
 def verify(
     shards: Path = typer.Argument(Path("shards"), help="Shard folder written by play shard."),
+    as_json: bool = typer.Option(False, "--json", help="Print the result as JSON on stdout: ok, counts, and each problem's file, key, message and fix."),
 ) -> None:
-    """Re-read every shard: checksums, tar structure, keys, JPEGs, JSON schema, counts, pairs. Exit 1 on any problem."""
+    """Check a shard set against all its manifest promises: checksums of the tars, index and wids indexes, tar structure, keys, whole JPEGs, JSON schema, finite numbers, counts, per-recording samples, action statistics, pairs, stray files. Exit 1 on any problem."""
+    import json
+
     from playful.shards.verify import verify as run_verify
 
     report = run_verify(shards)
-    for problem in report.problems:
-        console.print(f"[red]problem[/] {escape(str(problem))}", soft_wrap=True)
-    console.print(f"{report.shards} shards, {report.samples} samples, {report.pairs} pairs: "
-                  + ("[green]ok[/]" if report.ok else f"[red]{len(report.problems)} problems[/]"))
+    if as_json:
+        typer.echo(json.dumps(report.as_dict(), indent=2))
+    else:
+        for problem in report.problems:
+            console.print(f"[red]problem[/] {escape(str(problem))}", soft_wrap=True)
+        for fix in dict.fromkeys(p.fix for p in report.problems if p.fix):  # each distinct fix once
+            console.print(f"[yellow]fix[/] {escape(fix)}", soft_wrap=True)
+        console.print(f"{report.shards} shards, {report.samples} samples, {report.pairs} pairs: "
+                      + ("[green]ok[/]" if report.ok else f"[red]{len(report.problems)} problems[/]"))
     if not report.ok:
         raise typer.Exit(1)
 
@@ -405,7 +430,7 @@ def _names(text: str | None) -> tuple[str, ...] | None:
 @app.command()
 def experiment(
     out: Path = typer.Option(_default(ExperimentConfig, "out"), help="Folder for the data, every run and the report. A re-run with the same options skips finished runs and resumes killed ones."),
-    preset: str = typer.Option(_default(ExperimentConfig, "preset"), help="Budget and benchmark size: smoke (minutes, for tests), cpu (Table 1's main arms, both tasks, 3 seeds, about 1.5 h on 2 cores) or paper (224 px, 4,500 + 1,000 steps, batch 64; for a GPU)."),
+    preset: str = typer.Option(_default(ExperimentConfig, "preset"), help="Budget and benchmark size: smoke (minutes, for tests), cpu (Table 1's main arms, both tasks, 3 seeds, about 1.4 h on 2 cores) or paper (224 px, 4,500 + 1,000 steps, batch 64; for a GPU)."),
     arms: str = typer.Option(None, help="Table 1 columns, comma-separated: BC, PLAY, instance-BYOL, AE, VAE, BC-I, PLAY-I, AE-I, VAE-I, BC-OTHER. Default: the preset's."),
     ablations: str = typer.Option(None, help="Ablations, comma-separated: layers (pretraining 3/4/5 convs), fraction (1-100 % of play), demos (BC and BC-I on 2x demos). Default: the preset's; '' for none."),
     tasks: str = typer.Option(",".join(_default(ExperimentConfig, "tasks")), help="Downstream tasks, comma-separated."),

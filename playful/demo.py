@@ -21,6 +21,8 @@ from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Callable
 
+from playful.overwrite import Output, check_not_working_folder, check_replaceable, json_record
+
 log = logging.getLogger(__name__)
 
 __all__ = ["DemoConfig", "DemoResult", "demo", "METHODS"]
@@ -91,19 +93,46 @@ def demo(config: DemoConfig, on_stage: Callable[[str], None] | None = None,
         from playful.demo_report import write_report
 
         result.report = str(write_report(config, out, runs, result))
-    (out / "demo.json").write_text(json.dumps({**asdict(result), "config": {**asdict(config), "out": str(out)}},
-                                              indent=2, default=str) + "\n")
+    _write_record(out, {**asdict(result), "config": _config_record(config)})
     return result
 
 
+DEMO_FILE, DEMO_FORMAT = "demo.json", "playful-demo"
+
+
+def _not_a_demo(folder: Path) -> str | None:
+    """None when ``folder``'s demo.json is one ``demo`` wrote (at its start, and again at its end)."""
+    record, why = json_record(folder / DEMO_FILE)
+    if record is None:
+        return why
+    return None if record.get("format") == DEMO_FORMAT else f"{DEMO_FILE} has format {record.get('format')!r}"
+
+
+DEMO_FOLDER = Output("a playful demo folder", ("videos", "catalog", "shards", "runs", "report.md", "arrows.png",
+                                               "curves.png", DEMO_FILE), _not_a_demo)
+
+
 def _prepare(config: DemoConfig) -> Path:
+    """Empty (--overwrite: a demo folder only) or create ``config.out``, and mark it with demo.json."""
     out = config.out
     if out.exists() and any(out.iterdir()):
         if not config.overwrite:
             raise ValueError(f"{out} is not empty; pass --overwrite to replace it, or another --out")
+        check_not_working_folder(out)  # removed and made again
+        check_replaceable(out, DEMO_FOLDER)
         shutil.rmtree(out)
     out.mkdir(parents=True, exist_ok=True)
+    _write_record(out, {"config": _config_record(config)})
     return out
+
+
+def _config_record(config: DemoConfig) -> dict:
+    return {**asdict(config), "out": str(config.out)}
+
+
+def _write_record(out: Path, record: dict) -> None:
+    """demo.json: what marks ``out`` as a demo folder, then the results."""
+    (out / DEMO_FILE).write_text(json.dumps({"format": DEMO_FORMAT, **record}, indent=2, default=str) + "\n")
 
 
 class _Stages:

@@ -207,3 +207,34 @@ def test_demo_output_ends_with_the_table_not_a_stale_progress_bar(tmp_path, monk
     assert "/400" not in result.output and "report " not in result.output.splitlines()[0]
     assert "0.0400" in result.output and "0.0300" in result.output
     assert result.output.rstrip().endswith("report.md")
+
+
+def test_overwrite_refuses_what_playful_did_not_make(synth_catalog, play_shards, tmp_path, monkeypatch):
+    import shutil
+
+    catalog = tmp_path / "project" / "catalog"
+    shutil.copytree(synth_catalog, catalog)
+    (tmp_path / "project" / "notes.txt").write_text("mine")
+    (tmp_path / "photos").mkdir()
+    (tmp_path / "photos" / "img.jpg").write_bytes(b"jpeg")
+    (tmp_path / "models").mkdir()
+    (tmp_path / "models" / "policy.pt").write_bytes(b"someone else's")
+    before = {str(p): p.read_bytes() if p.is_file() else None for p in sorted(tmp_path.rglob("*"))}
+    monkeypatch.chdir(tmp_path / "project")
+    cases = {
+        ("shard", str(catalog), "--out", str(catalog)): "is the catalog it reads",
+        ("shard", str(catalog), "--out", str(tmp_path / "project")): "holds (catalog) the catalog it reads",
+        ("shard", str(synth_catalog), "--out", "."): "--out . is the current folder",
+        ("shard", str(synth_catalog), "--out", str(tmp_path / "photos")):
+            "is not a playful shard set (no manifest.json); it holds img.jpg",
+        ("train", str(play_shards), "--out", str(tmp_path / "models"), "--steps", "1"):
+            "is not a playful run folder (no config.json); it holds policy.pt",
+        ("demo", "--out", str(tmp_path / "photos")): "is not a playful demo folder (no demo.json); it holds img.jpg",
+        ("demo", "--out", "."): "--out . is the current folder",
+    }
+    for args, message in cases.items():
+        result = runner.invoke(app, [*args, "--overwrite"], env={"COLUMNS": "400"})
+        output = " ".join(result.output.split())
+        assert result.exit_code == 2 and message in output and "empty name" not in output, (args, result.output)
+    after = {str(p): p.read_bytes() if p.is_file() else None for p in sorted(tmp_path.rglob("*"))}
+    assert after == before

@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import json
+import re
+from pathlib import Path
 
 import cv2
 import pytest
@@ -46,3 +48,56 @@ def test_demo_refuses_a_full_folder_and_bad_methods(tmp_path):
     assert (tmp_path / "demo" / "keep.txt").read_text() == "mine"
     with pytest.raises(ValueError, match="choose from BC, PLAY, instance-BYOL, AE, VAE"):
         DemoConfig(methods=("BC", "SimCLR"))
+
+
+class Stop(Exception):
+    pass
+
+
+def stop_at(name):
+    def on_stage(stage):
+        if stage == name:
+            raise Stop
+    return on_stage
+
+
+def tree(folder):
+    return {str(p.relative_to(folder)): None if p.is_dir() else p.read_bytes() for p in sorted(folder.rglob("*"))}
+
+
+def test_demo_marks_its_folder_at_once_and_overwrite_replaces_it(tmp_path):
+    out = tmp_path / "demo"
+    with pytest.raises(Stop):  # an interrupted demo: demo.json says whose folder it is
+        demo(DemoConfig(out=out, **TINY), on_stage=stop_at("synth"))
+    record = json.loads((out / "demo.json").read_text())
+    assert record["format"] == "playful-demo" and record["config"]["out"] == str(out)
+    (out / "videos" / "play").mkdir(parents=True)
+    (out / "videos" / "play" / "GX010001.MP4").write_bytes(b"video")
+    with pytest.raises(Stop):
+        demo(DemoConfig(out=out, overwrite=True, seed=4, **TINY), on_stage=stop_at("synth"))
+    assert sorted(tree(out)) == ["demo.json"] and json.loads((out / "demo.json").read_text())["config"]["seed"] == 4
+
+
+def test_demo_overwrite_refuses_folders_it_did_not_make(tmp_path, monkeypatch):
+    mine = tmp_path / "mine"
+    mine.mkdir()
+    (mine / "keep.txt").write_text("mine")
+    (mine / "videos").mkdir()
+    other = tmp_path / "other"
+    other.mkdir()
+    (other / "demo.json").write_text('{"talk": "slides"}')
+    marked = tmp_path / "marked"
+    with pytest.raises(Stop):
+        demo(DemoConfig(out=marked, **TINY), on_stage=stop_at("synth"))
+    (marked / "notes.txt").write_text("mine")
+    before = tree(tmp_path)
+    cases = {mine: r"is not a playful demo folder \(no demo.json\); it holds keep.txt, videos/",
+             other: r"is not a playful demo folder \(demo.json has format None\)",
+             marked: r"holds a playful demo folder and also notes.txt, which playful did not write there"}
+    for out, message in cases.items():
+        with pytest.raises(ValueError, match=rf"--out {re.escape(str(out))} {message}"):
+            demo(DemoConfig(out=out, overwrite=True, **TINY))
+    monkeypatch.chdir(marked)
+    with pytest.raises(ValueError, match=r"--out \. is the current folder"):
+        demo(DemoConfig(out=Path("."), overwrite=True, **TINY))
+    assert tree(tmp_path) == before

@@ -7,22 +7,32 @@ Layout of a catalog folder (format version ``FORMAT_VERSION``, see FORMAT.md)::
       recordings.parquet             one row per recording (RECORDING_SCHEMA)
       frames/<recording_id>.parquet  one row per kept frame (FRAME_SCHEMA)
       state/<recording_id>.json      the recording's row, written last: marks it complete
+      catalog.lock                   the writers' lock (see lock.py); holds the writer's pid
 
 ``recordings.parquet`` is rebuilt from ``state/`` at the end of every run, so a
 run killed at any moment leaves complete recordings complete and the rest
 absent; a re-run then yields exactly what an uninterrupted run yields.
-Every file is written under a temporary name and renamed.
+Every file is written under a temporary name, ``<name>.partial-<pid>`` of the
+process writing it, and renamed; a run removes only the temporary files of
+processes that are gone.
 """
 
 from __future__ import annotations
 
 import json
+import logging
 import os
+import re
+import time
 from collections.abc import Iterable
 from pathlib import Path
 
 import pyarrow as pa
 import pyarrow.parquet as pq
+
+from playful.ingest.lock import process_alive
+
+log = logging.getLogger(__name__)
 
 FORMAT = "playful-catalog"
 FORMAT_VERSION = 1
@@ -30,7 +40,8 @@ CATALOG_JSON = "catalog.json"
 RECORDINGS_FILE = "recordings.parquet"
 FRAMES_DIR = "frames"
 STATE_DIR = "state"
-PARTIAL = ".partial"
+PARTIAL = ".partial"  # <name>.partial-<pid>: being written by process pid
+ORPHAN_GRACE = 5.0  # s a killed run's worker gets to die before its files are left for a later run
 ROW_GROUP = 256  # frames per Parquet row group: bounds memory while writing and reading
 
 _vec = lambda n: pa.list_(pa.float64(), n)  # noqa: E731 - fixed-size float64 vector type
@@ -100,7 +111,8 @@ def state_path(catalog: Path, recording_id: str) -> Path:
 
 
 def partial(path: Path) -> Path:
-    return path.with_name(path.name + PARTIAL)
+    """This process's temporary name for ``path``."""
+    return path.with_name(f"{path.name}{PARTIAL}-{os.getpid()}")
 
 
 def write_json_atomic(path: Path, record: dict, *, allow_nan: bool = True) -> None:
@@ -148,10 +160,35 @@ def read_frames(catalog: Path, recording_id: str, columns: list[str] | None = No
     return pq.read_table(frames_path(catalog, recording_id), columns=columns)
 
 
-def remove_partials(catalog: Path) -> int:
-    """Delete temporary files a killed run left behind; returns how many."""
-    removed = 0
-    for p in Path(catalog).rglob(f"*{PARTIAL}"):
+def partial_owner(path: Path) -> int | None:
+    """The pid in a temporary file's name; None for a name without one."""
+    m = _PARTIAL_NAME.search(Path(path).name)
+    return int(m[1]) if m and m[1] else None
+
+
+_PARTIAL_NAME = re.compile(re.escape(PARTIAL) + r"(?:-(\d+))?$")
+
+
+def remove_partials(catalog: Path, *, grace: float = ORPHAN_GRACE) -> int:
+    """Delete the temporary files of processes that are gone; returns how many.
+
+    Call it holding the catalog's write lock: a writer still alive is then a worker
+    of a killed run, which dies with its parent within moments; it gets ``grace``
+    seconds, and the files of one that still runs after that are left for a later run.
+    """
+    found = [p for p in Path(catalog).rglob(f"*{PARTIAL}*") if _PARTIAL_NAME.search(p.name)]
+    deadline, removed = time.monotonic() + grace, 0
+    for p in sorted(found):
+        pid = partial_owner(p)
+        while _other_live(pid) and time.monotonic() < deadline:
+            time.sleep(0.05)
+        if _other_live(pid):
+            log.warning("%s: process %d still writes it; left for a later run", p, pid)
+            continue
         p.unlink(missing_ok=True)
         removed += 1
     return removed
+
+
+def _other_live(pid: int | None) -> bool:
+    return pid is not None and pid != os.getpid() and process_alive(pid)

@@ -43,6 +43,7 @@ class IngestConfig:
     vo_fps: float | None = None  # highest VO tracking rate (capped by the source's); None: the feeder's default
     vo_size: int = 240  # short side of the VO tracking image, pixels
     vo_imu: bool = True  # VO takes rotations from CORI/GYRO when the video has them
+    wait: bool = True  # another ingest writes the catalog: wait for it; False: CatalogBusy, naming its pid
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "videos", Path(self.videos))

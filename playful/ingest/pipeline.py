@@ -79,7 +79,7 @@ def json_settings(settings: dict) -> str:
 def ingest_recording(rec: Recording, config: IngestConfig, progress: Progress | None = None) -> dict:
     """Write ``frames/<id>.parquet`` and ``state/<id>.json``; return the recording's row."""
     row = base_row(rec, config)
-    spool = Spool(cat.frames_path(config.out, rec.id).with_suffix(".jpegs" + cat.PARTIAL))
+    spool = Spool(cat.partial(cat.frames_path(config.out, rec.id).with_suffix(".jpegs")))
     feeder = None
     try:
         info = probe(rec.paths)

@@ -6,6 +6,11 @@ Usage::
     summary = ingest(IngestConfig(videos="videos/play", out="catalog", fps=5, size=256))
     print(summary.ok, summary.failed)
 
+Only one ingest writes a catalog at a time: ``ingest`` holds the catalog's lock
+(``lock.py``) from planning to the last row; a second one waits, or with
+``wait=False`` raises CatalogBusy. Workers die with the main process, however it
+dies, so a killed run leaves only temporary files, which the next run removes.
+
 Reader (``decode``), stages (``pipeline``) and writer (``catalog``) live in their
 own modules; this one only distributes recordings over processes and keeps the
 catalog consistent across runs (``catalog.json``, ``state/``, ``recordings.parquet``).
@@ -13,22 +18,29 @@ catalog consistent across runs (``catalog.json``, ``state/``, ``recordings.parqu
 
 from __future__ import annotations
 
+import ctypes
 import json
 import logging
 import multiprocessing
 import os
 import queue as queue_module
 import shutil
+import signal
+import sys
+import threading
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Iterator, Sequence
+from contextlib import ExitStack, contextmanager
 from concurrent.futures import ProcessPoolExecutor
 from concurrent.futures.process import BrokenProcessPool
 from dataclasses import dataclass, replace
+from pathlib import Path
 
 from playful.ingest import catalog as cat
 from playful.ingest.config import IngestConfig, settings_fingerprint
 from playful.ingest.decode import probe
-from playful.ingest.discover import Recording, discover
+from playful.ingest.discover import VIDEO_SUFFIXES, Recording, discover
+from playful.ingest.lock import catalog_lock
 from playful.ingest.pipeline import base_row, ingest_recording
 from playful.ingest.poses import POSE_SOURCES
 
@@ -63,14 +75,51 @@ class IngestSummary:
         return sum(r.get("frames_kept") or 0 for r in self.rows)
 
 
-def plan_ingest(config: IngestConfig) -> IngestPlan:
-    """Check the inputs and the catalog, then sort recordings into to-do and done. No decoding."""
+def find_recordings(config: IngestConfig) -> list[Recording]:
+    """The recordings under ``config.videos`` (see ``no_videos_message`` when there are none)."""
     if not config.videos.exists():
         raise ValueError(f"{config.videos} does not exist; give a folder of videos (or one video file)")
+    return discover(config.videos, env=config.env, task=config.task)
+
+
+def no_videos_message(videos: Path) -> str:
+    return (f"no videos found in {videos} (looked for {', '.join(VIDEO_SUFFIXES)} in any letter case, "
+            "in subfolders too; hidden files and folders are skipped)")
+
+
+@contextmanager
+def writing(config: IngestConfig, on_wait: Callable[[int | None], None] | None = None) -> Iterator[None]:
+    """Hold ``config.out``'s write lock (making the folder) for the ``with`` block.
+
+    Another ingest holding it: ``on_wait(pid)`` is told and this one waits, or with
+    ``config.wait`` False raises CatalogBusy (a ValueError) naming that pid.
+    """
+    out = config.out
+    if out.exists() and not out.is_dir():
+        raise ValueError(f"--out {out} exists and is not a folder")
+    with ExitStack() as stack:
+        try:
+            out.mkdir(parents=True, exist_ok=True)
+            stack.enter_context(catalog_lock(out, wait=config.wait, on_wait=on_wait))
+        except OSError as err:
+            raise ValueError(f"--out {out} is not writable: {err.strerror or err}") from err
+        yield
+
+
+def plan_ingest(config: IngestConfig, recordings: Sequence[Recording] | None = None) -> IngestPlan:
+    """Check the inputs and the catalog, then sort recordings into to-do and done. No decoding.
+
+    Call it, and ``run_plan``, inside ``writing(config)``; ``recordings`` are
+    ``find_recordings(config)``'s, found again when not given.
+    """
+    if recordings is None:
+        recordings = find_recordings(config)
     if config.poses == "vo":
         POSE_SOURCES["vo"](())  # says it is not available yet, before any work
-    recordings = discover(config.videos, env=config.env, task=config.task)
     prepare_catalog(config)
+    removed = prune_stale_errors(config, recordings)
+    if removed:
+        log.info("removed %d error rows of files that changed or are gone", removed)
     todo, skipped = [], []
     for rec in recordings:
         (skipped if is_done(config, rec) else todo).append(rec)
@@ -109,6 +158,34 @@ def prepare_catalog(config: IngestConfig) -> None:
     removed = cat.remove_partials(out)
     if removed:
         log.info("removed %d temporary files left by an interrupted run", removed)
+
+
+def prune_stale_errors(config: IngestConfig, recordings: Sequence[Recording]) -> int:
+    """Delete the error rows that no longer describe a file; returns how many.
+
+    An id follows a file's bytes (or, unreadable, its path), so a fixed or replaced
+    file comes back under a new id. An error row that is not among ``recordings``
+    but names a file under ``config.videos`` that is gone, or that now belongs to
+    another recording, is stale. Error rows of files outside the folder stay.
+    """
+    ids = {r.id for r in recordings}
+    seen = {p for r in recordings for p in r.paths}
+    root = config.videos.absolute()
+    removed = 0
+    for path in sorted((config.out / cat.STATE_DIR).glob("*.json")):
+        if path.stem in ids:
+            continue  # re-ingested or kept: its own state file
+        try:
+            row = json.loads(path.read_text())
+            files = [Path(f) for f in row["source_files"]]
+        except (OSError, ValueError, KeyError, TypeError):
+            continue
+        if row.get("status") == "ok":
+            continue
+        if any((f == root or root in f.parents) and (f in seen or not os.path.lexists(f)) for f in files):
+            path.unlink(missing_ok=True)
+            removed += 1
+    return removed
 
 
 def is_done(config: IngestConfig, rec: Recording) -> bool:
@@ -151,9 +228,17 @@ def run_plan(plan: IngestPlan, on_frames: Callable[[int], None] | None = None,
 
 
 def ingest(config: IngestConfig, on_frames: Callable[[int], None] | None = None,
-           on_recording: Callable[[dict], None] | None = None) -> IngestSummary:
-    """Plan and run; ``on_frames(n)`` is told of kept frames, ``on_recording(row)`` of each finished recording."""
-    return run_plan(plan_ingest(config), on_frames, on_recording)
+           on_recording: Callable[[dict], None] | None = None,
+           on_wait: Callable[[int | None], None] | None = None) -> IngestSummary:
+    """Find, lock, plan and run; ``on_frames(n)`` is told of kept frames, ``on_recording(row)`` of each
+    finished recording, ``on_wait(pid)`` that another ingest holds the catalog. No videos: an empty
+    summary (and a warning), the catalog untouched."""
+    recordings = find_recordings(config)
+    if not recordings:
+        log.warning("%s", no_videos_message(config.videos))
+        return IngestSummary(config.out, (), 0, 0.0)
+    with writing(config, on_wait):
+        return run_plan(plan_ingest(config, recordings), on_frames, on_recording)
 
 
 def worker_count(config: IngestConfig, jobs: int) -> int:
@@ -180,14 +265,41 @@ def _rows(plan: IngestPlan, on_frames):
 
 
 _progress_queue = None  # set in each worker by _init_worker
+PR_SET_PDEATHSIG = 1  # linux/prctl.h
+PARENT_POLL = 0.5  # s between the watchdog's looks at the parent, where there is no parent-death signal
 
 
-def _init_worker(progress_queue) -> None:
+def _init_worker(progress_queue, parent: int) -> None:
     global _progress_queue
+    die_with_parent(parent)
     _progress_queue = progress_queue
     import cv2
 
     cv2.setNumThreads(1)  # parallelism comes from processes; decode threads stay with PyAV
+
+
+def die_with_parent(parent: int) -> None:
+    """End this worker as soon as process ``parent`` ends, by whatever signal.
+
+    Linux: the kernel's parent-death signal (SIGKILL, so no half-finished file is
+    renamed into place). Elsewhere a daemon thread watches the parent's pid.
+    """
+    if sys.platform.startswith("linux"):
+        try:
+            libc = ctypes.CDLL(None, use_errno=True)
+            if libc.prctl(PR_SET_PDEATHSIG, int(signal.SIGKILL), 0, 0, 0) == 0:
+                if os.getppid() != parent:  # it died before the prctl took hold
+                    os._exit(1)
+                return
+        except (OSError, AttributeError):
+            pass
+    threading.Thread(target=_watch_parent, args=(parent,), name="watch-parent", daemon=True).start()
+
+
+def _watch_parent(parent: int) -> None:
+    while os.getppid() == parent:
+        time.sleep(PARENT_POLL)
+    os._exit(1)
 
 
 def _report(n: int) -> None:
@@ -204,7 +316,8 @@ def _rows_parallel(plan: IngestPlan, on_frames):
     pending = list(plan.todo)
     while pending:
         workers = worker_count(plan.config, len(pending))
-        with ProcessPoolExecutor(workers, mp_context=ctx, initializer=_init_worker, initargs=(progress,)) as pool:
+        with ProcessPoolExecutor(workers, mp_context=ctx, initializer=_init_worker,
+                                 initargs=(progress, os.getpid())) as pool:
             futures = {pool.submit(_work, rec, plan.config): rec for rec in pending}
             pending = []
             while futures:
@@ -227,7 +340,8 @@ def _after_crash(recs: list[Recording], config: IngestConfig):
     ctx = multiprocessing.get_context("spawn")
     for rec in recs:
         try:
-            with ProcessPoolExecutor(1, mp_context=ctx, initializer=_init_worker, initargs=(ctx.Queue(),)) as pool:
+            with ProcessPoolExecutor(1, mp_context=ctx, initializer=_init_worker,
+                                     initargs=(ctx.Queue(), os.getpid())) as pool:
                 yield pool.submit(_work, rec, config).result()
         except BrokenProcessPool:
             row = base_row(rec, config) | {"error": f"{rec.paths[0]}: the decoder crashed on this file"}

@@ -12,6 +12,7 @@ by a row group plus the open shard's bookkeeping, never all JPEGs.
 
 from __future__ import annotations
 
+import functools
 import json
 import logging
 import os
@@ -29,6 +30,8 @@ import pyarrow.parquet as pq
 
 from playful import __version__
 from playful.ingest import catalog as cat
+from playful.ingest.lock import catalog_lock, process_alive
+from playful.overwrite import Output, check_inputs, check_not_working_folder, check_replaceable, json_record
 
 from . import format as fmt
 from .card import render_card
@@ -184,13 +187,38 @@ def _differing(previous: dict, config: ShardConfig) -> dict[str, tuple]:
     return diff
 
 
+def _not_a_shard_set(folder: Path) -> str | None:
+    """None when the folder's manifest.json says it is a shard set, else why not."""
+    manifest, why = json_record(folder / fmt.MANIFEST_FILE)
+    if manifest is None:
+        return why
+    if manifest.get("format") != fmt.FORMAT:
+        return f"{fmt.MANIFEST_FILE} has format {manifest.get('format')!r}, not {fmt.FORMAT!r}"
+    return None
+
+
+# What --overwrite may replace: a folder of the names format.py gives (SHARD_PATTERN's tars, ...) whose
+# manifest says it is a shard set.
+SHARD_SET = Output("a playful shard set",
+                   (*(f"{split}-*.tar" for split in fmt.SPLITS), fmt.INDEX_FILE, fmt.MANIFEST_FILE, fmt.CARD_FILE,
+                    fmt.WIDS_PATTERN.format(split="*")), _not_a_shard_set)
+
+
 def prepare_output(config: ShardConfig) -> dict | None:
-    """Fail before any work when OUT cannot take this set; the manifest there when its options match."""
+    """Fail before any work when OUT cannot take this set; the manifest there when its options match.
+
+    OUT may never be, or hold, the catalog, nor be the current folder (the set is renamed into
+    place); a set there is replaced only when OUT holds a shard set and nothing else.
+    """
     out = config.out
     if out.exists() and not out.is_dir():
         raise ValueError(f"--out {out} exists and is not a folder")
+    check_inputs(out, {"the catalog it reads": config.catalog})
+    check_not_working_folder(out)
     if not out.is_dir() or not any(out.iterdir()):
         return None
+    if config.overwrite:
+        check_replaceable(out, SHARD_SET)
     path = out / fmt.MANIFEST_FILE
     try:
         previous = json.loads(path.read_text())
@@ -206,6 +234,8 @@ def prepare_output(config: ShardConfig) -> dict | None:
         listed = ", ".join(f"{k} (there {old!r}, now {new!r})" for k, (old, new) in diff.items())
         raise ValueError(f"--out {out} holds a shard set made with other options: {listed}; "
                          "choose another --out or pass --overwrite")
+    if not config.overwrite:
+        check_replaceable(out, SHARD_SET)  # rebuilt in place when the catalog changed: nothing foreign in it
     return None if diff else previous
 
 
@@ -226,19 +256,9 @@ def _remove_stale(out: Path) -> None:
     for tmp in out.parent.iterdir():
         kind, _, pid = tmp.name[len(out.name):].rpartition("-")
         if (tmp.name.startswith(out.name) and kind + "-" in (PARTIAL, OLD) and pid.isdigit()
-                and not _alive(int(pid))):
+                and not process_alive(int(pid))):
             log.info("removing %s, left by a run that stopped", tmp)
             shutil.rmtree(tmp, ignore_errors=True)
-
-
-def _alive(pid: int) -> bool:
-    try:
-        os.kill(pid, 0)
-    except ProcessLookupError:
-        return False
-    except PermissionError:
-        return True
-    return True
 
 
 def _install(tmp: Path, out: Path) -> None:
@@ -267,6 +287,7 @@ def write_shard_set(config: ShardConfig, folder: Path, rows: list[dict], catalog
     """
     folder = Path(folder)
     segments = select_segments(rows, config)
+    check_pairs(segments, rows, config)
     recordings = {r["id"]: r for r in rows}
     for rec_id in dict.fromkeys(s.recording for s in segments):
         open_frames(config.catalog, recordings[rec_id])  # every frames file checked before any tar
@@ -286,6 +307,31 @@ def write_shard_set(config: ShardConfig, folder: Path, rows: list[dict], catalog
     return manifest
 
 
+def check_pairs(segments: list[fmt.Segment], rows: list[dict], config: ShardConfig) -> None:
+    """ValueError when ``config.offset`` leaves no (t, t + offset) pair in any selected segment."""
+    if any(len(s) > config.offset for s in segments):
+        return
+    picked = {s.recording for s in segments}
+    longest = max((int(r["frames_kept"]) for r in rows if r["id"] in picked), default=0)
+    span = max((len(s) for s in segments), default=0)
+    pieces = f" and the longest selected segment {span} (--segment-frames {config.segment_frames})" \
+        if span < longest else ""
+    raise ValueError(f"--offset {config.offset} leaves no (t, t + offset) pair: the longest recording has {longest} "
+                     f"kept frames{pieces}; choose an --offset below {span}")
+
+
+def _reading_catalog(fn):
+    """Run ``fn(config, ...)`` holding ``config.catalog``'s shared lock: no ingest writes it meanwhile."""
+    @functools.wraps(fn)
+    def locked(config: ShardConfig, *args, **kwargs):
+        if not Path(config.catalog).is_dir():
+            return fn(config, *args, **kwargs)  # read_recordings names what is wrong
+        with catalog_lock(config.catalog, shared=True):
+            return fn(config, *args, **kwargs)
+    return locked
+
+
+@_reading_catalog
 def shard(config: ShardConfig, on_shard: Callable[[ShardInfo], None] | None = None) -> ShardSummary:
     """Build the shard set of ``config`` in ``config.out``; ``on_shard`` is called as each tar is closed.
 

@@ -39,9 +39,10 @@ salt)``. Same seed, epoch, world size and worker count -> same order. ``shuffle=
 For DDP use ``resampled=True, epoch_samples=N``: every rank then yields exactly N samples per epoch
 (split among its workers), where a fixed shard list gives ranks unequal shares and hangs the last step.
 
-Errors: a corrupt or truncated shard, or a bad sample (missing member, bad JSON, JPEG that does not
-decode), is counted in ``stats`` and passed to ``handler`` (default: log a warning, go on; samples read
-before the damage are kept). ``strict=True`` raises ``ShardError`` naming the shard (and the key).
+Errors: a corrupt or truncated shard, or a bad sample (missing member, a JSON member over 1 MiB, which
+is never read, JSON that does not parse, however deeply nested, a JPEG that does not decode), is counted
+in ``stats`` and passed to ``handler`` (default: log a warning, go on; samples read before the damage
+are kept). ``strict=True`` raises ``ShardError`` naming the shard (and the key).
 """
 
 from __future__ import annotations

@@ -8,8 +8,9 @@
 Shards come from other labs and are untrusted: only ``.jpg``, ``.json`` and plain ``.npy`` members (at
 most ``MAX_MEMBER_BYTES``) are read; every other member (``.pyd``, ``.pth``, ``.pickle``, ...) is skipped
 unread and counted, never unpickled. A shard that fails (truncated, not a tar, a failed ``pipe:``
-command or HTTP status) is counted once and the rest of it skipped; a sample with a missing member, bad
-JSON or a field of the wrong type is counted and skipped. Both go to the ``handler`` (webdataset
+command or HTTP status) is counted once and the rest of it skipped; a sample with a missing member, a
+``.json`` over ``MAX_JSON_BYTES`` (skipped unread), JSON that does not parse (nesting too deep for the
+parser included) or a field of the wrong type is counted and skipped. Both go to the ``handler`` (webdataset
 convention: True skips, False stops the stream, raising stops with the error). ``playful.shards.readers``
 builds the training views on top.
 """
@@ -36,6 +37,9 @@ log = logging.getLogger(__name__)
 
 SAFE_EXTENSIONS = frozenset({"jpg", "json", "npy"})  # the only members ever read from a shard
 MAX_MEMBER_BYTES = 64 << 20  # a larger member is skipped unread: no frame is that big
+MAX_JSON_BYTES = 1 << 20     # a sample's JSON is about 1 KB; a larger one makes a bad sample, unread
+
+_FLOAT_MAX = int(np.finfo(np.float64).max)
 
 Handler = Callable[[Exception], bool]
 
@@ -154,14 +158,18 @@ def _tar_samples(tar: tarfile.TarFile, url: str, stats: ReadStats) -> Iterator[d
             dropped[ext] += 1  # skipped unread: never decoded, never unpickled
             stats.add("dropped_members")
             continue
-        data = tar.extractfile(member).read()
         if sample is not None and sample["__key__"] != key:
             yield sample
             sample = None
         sample = sample or {"__key__": key, "__url__": url}
         if ext in sample:
             sample["__error__"] = f"duplicate member {member.name}"
-        sample[ext] = data
+        if ext == "json" and member.size > MAX_JSON_BYTES:  # never read whole, never parsed
+            sample["__error__"] = (f"{member.name} is {member.size} bytes, over the {MAX_JSON_BYTES >> 20} MiB "
+                                   "limit of a sample's JSON")
+            sample[ext] = None
+            continue
+        sample[ext] = tar.extractfile(member).read()
     if sample is not None:
         yield sample
     if dropped:
@@ -195,8 +203,8 @@ def _parse(raw: dict) -> dict:
         raise ShardError(f"{where}: {raw.get('__error__') or 'needs a .jpg and a .json member'}")
     try:
         meta = json.loads(raw["json"])
-    except (ValueError, UnicodeDecodeError) as exn:
-        raise ShardError(f"{where}: JSON does not parse ({exn})") from None
+    except (ValueError, RecursionError) as exn:  # RecursionError: nesting deeper than the parser's stack
+        raise ShardError(f"{where}: JSON does not parse ({type(exn).__name__}: {str(exn):.200})") from None
     problem = _meta_problem(meta, raw["__key__"])
     if problem:
         raise ShardError(f"{where}: {problem}")
@@ -204,8 +212,9 @@ def _parse(raw: dict) -> dict:
     if "npy" in raw:
         try:
             out["npy"] = load_npy(raw["npy"])
-        except ValueError as exn:  # object arrays (pickles) included
-            raise ShardError(f"{where}: .npy member is not a plain array ({exn})") from None
+        except Exception as exn:  # object arrays (pickles) included; numpy's header parser raises several types
+            raise ShardError(f"{where}: .npy member is not a plain array "
+                             f"({type(exn).__name__}: {str(exn):.200})") from None
     return out
 
 
@@ -215,14 +224,29 @@ def _meta_problem(meta, key: str) -> str | None:
     for field, types in _META_TYPES.items():
         value = meta.get(field)
         if not isinstance(value, types) or (types is int and isinstance(value, bool)):
-            return f"field {field!r} is {value!r}, expected {types}"
+            return f"field {field!r} is {short_repr(value)}, expected {types}"
     if meta["key"] != key:
-        return f"JSON key {meta['key']!r} differs from the member key"
+        return f"JSON key {short_repr(meta['key'])} differs from the member key"
     action = meta.get("action")
-    if meta["action_valid"] and not (isinstance(action, list) and len(action) == 3 and all(
-            isinstance(a, (int, float)) and not isinstance(a, bool) and math.isfinite(a) for a in action)):
-        return f"action_valid but action is {action!r}, expected 3 finite numbers"
+    if meta["action_valid"] and not (isinstance(action, list) and len(action) == 3 and all(map(is_finite, action))):
+        return f"action_valid but action is {short_repr(action)}, expected 3 finite numbers"
     return None
+
+
+def is_finite(value) -> bool:
+    """A JSON number that is a finite float64 (an integer too large for a float is not)."""
+    if isinstance(value, float):
+        return math.isfinite(value)
+    return isinstance(value, int) and not isinstance(value, bool) and abs(value) <= _FLOAT_MAX
+
+
+def short_repr(value, limit: int = 200) -> str:
+    """repr for messages about untrusted values: cut to ``limit`` characters, safe on deep nesting."""
+    try:
+        text = repr(value)
+    except RecursionError:
+        return f"<{type(value).__name__} nested too deep to show>"
+    return text if len(text) <= limit else text[:limit] + "..."
 
 
 def load_npy(data: bytes) -> np.ndarray:
@@ -237,7 +261,10 @@ def decode_jpeg(data: bytes) -> torch.Tensor | None:
         return None  # no end-of-image marker: libjpeg would hand back a grey-filled partial frame
     # EXIF orientation ignored: poses refer to the stored pixel grid.
     flags = cv2.IMREAD_IGNORE_ORIENTATION | getattr(cv2, "IMREAD_COLOR_RGB", cv2.IMREAD_COLOR)
-    hwc = cv2.imdecode(np.frombuffer(data, np.uint8), flags)  # (H, W, 3)
+    try:
+        hwc = cv2.imdecode(np.frombuffer(data, np.uint8), flags)  # (H, W, 3)
+    except cv2.error:  # OpenCV raises on some hostile headers rather than returning None
+        return None
     if hwc is None:
         return None
     if not hasattr(cv2, "IMREAD_COLOR_RGB"):  # OpenCV < 4.10 decodes BGR only

@@ -5,6 +5,12 @@
     runs/NAME/checkpoint.pt    see playful.train.checkpoint
     runs/NAME/encoder.pt | policy.pt
     runs/NAME/eval-<split>.json  written by play eval
+    runs/NAME/error.json       written by play experiment when the run failed
+    runs/NAME/probe-<set>.json play experiment's linear probe of encoder.pt
+
+A folder holding only config.json (and metrics.jsonl) is a run that stopped before its
+first checkpoint: a new run replaces it without --overwrite. --overwrite replaces only
+a run folder (``RUN_FOLDER``: a playful config.json, and only the names above).
 """
 
 from __future__ import annotations
@@ -16,15 +22,36 @@ from pathlib import Path
 
 from playful import __version__
 from playful.ingest.catalog import write_json_atomic
-from playful.train.checkpoint import CHECKPOINT
+from playful.overwrite import Output, check_replaceable, json_record
+from playful.train.checkpoint import CHECKPOINT, ENCODER, POLICY, remove_temporary
 from playful.train.config import TrainConfig
 
 log = logging.getLogger(__name__)
 
-__all__ = ["CONFIG_FILE", "METRICS_FILE", "check_run", "prepare_run", "read_metrics", "write_metrics"]
+__all__ = ["CONFIG_FILE", "METRICS_FILE", "RUN_FOLDER", "check_run", "prepare_run", "read_metrics",
+           "write_metrics"]
 
 CONFIG_FILE, METRICS_FILE = "config.json", "metrics.jsonl"
-_RUN_FILES = (CONFIG_FILE, METRICS_FILE, CHECKPOINT, "encoder.pt", "policy.pt")
+_RUN_FILES = (CONFIG_FILE, METRICS_FILE, CHECKPOINT, ENCODER, POLICY)
+_METRICS_TMP = f".{METRICS_FILE}.tmp"
+_SAVED = (CHECKPOINT, ENCODER, POLICY)  # a run that wrote none of these stopped before its first checkpoint
+
+
+def _not_a_run(folder: Path) -> str | None:
+    """None when ``folder``'s config.json is one prepare_run wrote, else why not."""
+    record, why = json_record(folder / CONFIG_FILE)
+    if record is None:
+        return why
+    config = record.get("config")
+    if not (isinstance(config, dict) and "objective" in config and "software_version" in record):
+        return f"{CONFIG_FILE} is not a playful run's (no software_version and config.objective)"
+    return None
+
+
+RUN_FOLDER = Output("a playful run folder",
+                    (*_RUN_FILES, "eval-*.json", "error.json", "probe-*.json", "tensorboard", "*.partial", ".*.tmp",
+                     ".*.tmp-*"),
+                    _not_a_run)
 
 
 def check_run(config: TrainConfig, *, resuming: bool) -> list[str]:
@@ -34,7 +61,14 @@ def check_run(config: TrainConfig, *, resuming: bool) -> list[str]:
     """
     out = config.out
     existing = [n for n in _RUN_FILES if (out / n).exists()]
-    if existing and not (resuming or config.overwrite):
+    if not existing or resuming:
+        return existing
+    if config.overwrite:
+        check_replaceable(out, RUN_FOLDER)
+    elif (reason := _not_a_run(out)) is not None:
+        raise ValueError(f"{out} holds {', '.join(existing)} but is not a playful run folder ({reason}); "
+                         "choose another --out")
+    elif any(n in _SAVED for n in existing):
         hint = "--resume to continue it" if (out / CHECKPOINT).exists() else "another --out"
         raise ValueError(f"{out} already holds a run ({', '.join(existing)}); pass {hint}, or --overwrite")
     return existing
@@ -48,10 +82,14 @@ def prepare_run(config: TrainConfig, shards, *, init: str, resumed_from: int) ->
     out = config.out
     resuming = resumed_from > 0
     existing = check_run(config, resuming=resuming)
-    if config.overwrite and not resuming:
+    if existing and not resuming:  # --overwrite, or a run that stopped before its first checkpoint
+        log.info("%s: replacing %s", out, ", ".join(existing))
         for name in existing:
             (out / name).unlink()
         shutil.rmtree(out / "tensorboard", ignore_errors=True)
+    if out.is_dir():  # what a kill in the middle of a save left
+        remove_temporary(out)
+        (out / _METRICS_TMP).unlink(missing_ok=True)
     out.mkdir(parents=True, exist_ok=True)
     if resuming:
         _truncate_metrics(out, resumed_from)
@@ -64,7 +102,7 @@ def prepare_run(config: TrainConfig, shards, *, init: str, resumed_from: int) ->
 def _truncate_metrics(out: Path, step: int) -> None:
     """Drop rows logged after the checkpoint we resume from: those steps run again."""
     rows = [r for r in read_metrics(out) if r.get("step", 0) <= step]
-    tmp = out / f".{METRICS_FILE}.tmp"
+    tmp = out / _METRICS_TMP
     tmp.write_text("".join(json.dumps(r) + "\n" for r in rows))
     tmp.replace(out / METRICS_FILE)
 

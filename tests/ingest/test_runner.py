@@ -9,6 +9,7 @@ import signal
 import subprocess
 import sys
 import time
+from pathlib import Path
 
 import numpy as np
 import pyarrow.parquet as pq
@@ -176,7 +177,7 @@ def test_bad_inputs_are_rows_not_crashes(videos, tmp_path):
         assert rows[name]["status"] == "error" and words in rows[name]["error"], rows[name]["error"]
         assert not cat.frames_path(tmp_path / "cat", rows[name]["id"]).exists()
     assert rows["GX010001"]["status"] == rows["GX010002"]["status"] == "ok"
-    assert not list((tmp_path / "cat").rglob("*.partial"))
+    assert not list((tmp_path / "cat").rglob(f"*{cat.PARTIAL}*"))
 
 
 def test_damage_mid_stream_keeps_the_good_frames_and_counts_the_lost(videos, tmp_path):
@@ -251,7 +252,7 @@ def test_sigkill_at_any_moment_then_rerun_gives_the_uninterrupted_catalog(tmp_pa
     assert any(0 < n < 4 for n in done_after_kill), f"no kill landed mid-run: {done_after_kill}"
     subprocess.run(command + ["--out", str(killed)], check=True)
     assert catalog_content(killed) == catalog_content(tmp_path / "reference")
-    assert not list(killed.rglob("*.partial"))
+    assert not list(killed.rglob(f"*{cat.PARTIAL}*"))
 
 
 def test_task_demonstrations_ingest_with_their_task_tag_and_gripper(tmp_path):
@@ -277,3 +278,95 @@ def test_a_damaged_catalog_json_is_named_and_overwrite_rebuilds(videos, tmp_path
         ingest(config)
     assert ingest(IngestConfig(videos=videos / "office", out=tmp_path, fps=FPS, size=64, workers=1,
                                overwrite=True)).ok == 1
+
+
+def child_pids(pid: int) -> list[int]:
+    """The processes whose parent is ``pid`` (Linux /proc)."""
+    found = []
+    for stat in Path("/proc").glob("[0-9]*/stat"):
+        try:
+            fields = stat.read_text().rpartition(")")[2].split()
+        except OSError:
+            continue
+        if int(fields[1]) == pid:
+            found.append(int(stat.parent.name))
+    return found
+
+
+@pytest.mark.slow
+@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="reads /proc")
+def test_workers_die_with_a_killed_main_process_and_a_rerun_completes(tmp_path):
+    from playful.ingest.lock import process_alive
+
+    videos = tmp_path / "videos"
+    synth(SynthConfig(out=videos, recordings=4, seconds=6.0, fps=FPS, env=("garage", "lounge"), seed=21, workers=1))
+    command = [sys.executable, "-m", "playful.cli", "ingest", str(videos), "--fps", str(FPS), "--size", "96",
+               "--workers", "2", "--quiet"]
+    subprocess.run(command + ["--out", str(tmp_path / "reference")], check=True)
+    out = tmp_path / "killed"
+    proc = subprocess.Popen(command + ["--out", str(out)])
+    try:
+        deadline, spools = time.monotonic() + 120, lambda: list((out / cat.FRAMES_DIR).glob("*.jpegs.*"))
+        while proc.poll() is None and time.monotonic() < deadline and not spools():
+            time.sleep(0.005)  # until a worker is decoding
+        workers = child_pids(proc.pid)  # the pool's workers (and multiprocessing's resource tracker)
+        spooling = {cat.partial_owner(p) for p in spools()}
+        running = proc.poll() is None
+    finally:
+        proc.send_signal(signal.SIGKILL)  # the main process only
+        proc.wait()
+    try:
+        assert running and spooling and spooling <= set(workers), (spooling, workers)
+        gone_by = time.monotonic() + 5
+        while any(process_alive(pid) for pid in workers) and time.monotonic() < gone_by:
+            time.sleep(0.01)
+        assert not any(process_alive(pid) for pid in workers), "orphaned workers"
+    finally:
+        for pid in filter(process_alive, workers):  # never leave them behind, even when the test fails
+            os.kill(pid, signal.SIGKILL)
+    subprocess.run(command + ["--out", str(out)], check=True)  # at once
+    assert catalog_content(out) == catalog_content(tmp_path / "reference")
+    assert not list(out.rglob(f"*{cat.PARTIAL}*"))
+
+
+def test_a_fixed_file_replaces_its_error_row(videos, tmp_path):
+    from playful.shards.inspect import inspect_catalog
+
+    root = tmp_path / "videos" / "office"
+    root.mkdir(parents=True)
+    good = (videos / "office" / "GX010002.MP4").read_bytes()
+    (root / "clip.mp4").write_bytes(good[: len(good) // 3])  # truncated
+    (root / "gone.mp4").write_bytes(b"not a video at all")
+    elsewhere = tmp_path / "elsewhere"
+    elsewhere.mkdir()
+    (elsewhere / "other.mp4").write_bytes(b"also not a video")
+    out = tmp_path / "cat"
+    config = IngestConfig(videos=tmp_path / "videos", out=out, fps=FPS, size=64, poses="none", workers=1)
+    assert len(ingest(config).failed) == 2
+    assert len(ingest(IngestConfig(videos=elsewhere, out=out, fps=FPS, size=64, poses="none", workers=1)).failed) == 1
+    assert len(inspect_catalog(out)["errors"]) == 3
+    (root / "clip.mp4").write_bytes(good)  # fixed: new bytes, so a new id
+    (root / "gone.mp4").unlink()
+    summary = ingest(config)
+    assert summary.ok == 1 and not summary.failed
+    rows = cat.read_recordings(out).to_pylist()
+    assert [(r["name"], r["status"]) for r in rows if r["env"] == "office"] == [("clip", "ok")]
+    errors = inspect_catalog(out)["errors"]
+    assert [e["name"] for e in errors] == ["other"], "only the current failure, from the other folder, remains"
+    assert len(list((out / cat.STATE_DIR).glob("*.json"))) == 2
+
+
+def test_a_folder_without_videos_warns_and_exits_1(tmp_path, caplog):
+    from typer.testing import CliRunner
+
+    from playful.cli import app
+
+    (tmp_path / "empty" / "sub").mkdir(parents=True)
+    (tmp_path / "empty" / "notes.txt").write_text("no video here")
+    result = CliRunner().invoke(app, ["ingest", str(tmp_path / "empty"), "--out", str(tmp_path / "cat")])
+    words = " ".join(result.output.split())
+    assert result.exit_code == 1 and "no videos found" in words and str(tmp_path / "empty") in words
+    assert ".mp4" in words and ".mov" in words
+    assert not (tmp_path / "cat").exists(), "nothing made for nothing found"
+    summary = ingest(IngestConfig(videos=tmp_path / "empty", out=tmp_path / "cat"))
+    assert summary.rows == () and summary.skipped == 0 and "no videos found" in caplog.text

@@ -180,7 +180,9 @@ def test_a_manifest_of_the_wrong_shape_is_named(catalog, tmp_path):
     (out / fmt.MANIFEST_FILE).write_text("[]")
     with pytest.raises(ValueError, match="no readable manifest.json"):
         shard(ShardConfig(catalog=catalog, out=out))
-    assert shard(ShardConfig(catalog=catalog, out=out, overwrite=True)).shards
+    with pytest.raises(ValueError, match="is not a playful shard set .*no readable manifest.json"):
+        shard(ShardConfig(catalog=catalog, out=out, overwrite=True))
+    assert (out / fmt.MANIFEST_FILE).read_text() == "[]"
 
 
 def _sample_metas(out: Path) -> dict[str, dict]:
@@ -214,3 +216,96 @@ def test_samples_carry_the_pose_segment_and_older_catalogs_give_null(catalog, tm
     pq.write_table(table.drop_columns(["pose_segment"]), path)
     shard(ShardConfig(catalog=copy, out=tmp_path / "old"))
     assert {m["pose_segment"] for m in _sample_metas(tmp_path / "old").values()} == {None}
+
+
+# --- --overwrite replaces only a shard set --------------------------------------------------------
+
+
+def tree(folder: Path) -> dict[str, bytes | None]:
+    """Every path under ``folder`` with its bytes (None for a folder): what a refusal must leave as it was."""
+    return {str(p.relative_to(folder)): None if p.is_dir() else p.read_bytes() for p in sorted(folder.rglob("*"))}
+
+
+def test_overwrite_refuses_the_catalog_it_reads(catalog, tmp_path):
+    copy, _ = broken_copy(catalog, tmp_path)
+    before = tree(tmp_path)
+    for overwrite in (True, False):
+        with pytest.raises(ValueError, match=rf"--out {re.escape(str(copy))} is the catalog it reads"):
+            shard(ShardConfig(catalog=copy, out=copy, overwrite=overwrite))
+    assert tree(tmp_path) == before
+
+
+def test_overwrite_refuses_a_folder_that_holds_the_catalog(catalog, tmp_path):
+    copy, _ = broken_copy(catalog, tmp_path)
+    (tmp_path / "notes.txt").write_text("mine")
+    before = tree(tmp_path)
+    with pytest.raises(ValueError, match=rf"--out {re.escape(str(tmp_path))} holds \(catalog\) the catalog it reads"):
+        shard(ShardConfig(catalog=copy, out=tmp_path, overwrite=True))
+    assert tree(tmp_path) == before
+
+
+def test_out_dot_is_refused_with_a_message(catalog, tmp_path, monkeypatch):
+    work = tmp_path / "work"
+    work.mkdir()
+    (work / "notes.txt").write_text("mine")
+    monkeypatch.chdir(work)
+    for overwrite in (True, False):
+        with pytest.raises(ValueError, match=rf"--out \. is the current folder \({re.escape(str(work))}\)"):
+            shard(ShardConfig(catalog=catalog, out=Path("."), overwrite=overwrite))
+    with pytest.raises(ValueError, match=r"--out \.\. is a folder above the current one"):
+        shard(ShardConfig(catalog=catalog, out=Path(".."), overwrite=True))
+    assert tree(tmp_path) == {"work": None, "work/notes.txt": b"mine"}
+
+
+def test_overwrite_refuses_an_unrelated_folder_naming_what_is_in_it(catalog, tmp_path):
+    out = tmp_path / "photos"
+    out.mkdir()
+    for i in range(7):
+        (out / f"img{i}.jpg").write_bytes(b"jpeg")
+    (out / "album").mkdir()
+    before = tree(tmp_path)
+    with pytest.raises(ValueError, match=rf"--out {re.escape(str(out))} is not a playful shard set "
+                                         r"\(no manifest.json\); it holds album/, img0.jpg, img1.jpg, img2.jpg, "
+                                         r"img3.jpg and 3 more\. playful replaces only a playful shard set or "
+                                         r"an empty folder"):
+        shard(ShardConfig(catalog=catalog, out=out, overwrite=True))
+    foreign = tmp_path / "site"
+    foreign.mkdir()
+    (foreign / fmt.MANIFEST_FILE).write_text(json.dumps({"name": "my web app"}))
+    with pytest.raises(ValueError, match=r"is not a playful shard set \(manifest.json has format None"):
+        shard(ShardConfig(catalog=catalog, out=foreign, overwrite=True))
+    assert tree(tmp_path) == {**before, "site": None, "site/manifest.json": b'{"name": "my web app"}'}
+
+
+def test_a_shard_set_holding_other_files_is_not_replaced(catalog, tmp_path):
+    config = ShardConfig(catalog=catalog, out=tmp_path / "shards")
+    shard(config)
+    (config.out / "notes.txt").write_text("mine")
+    before = tree(tmp_path)
+    for other in (dict(offset=2, overwrite=True), dict(overwrite=True), {}):
+        with pytest.raises(ValueError, match=r"holds a playful shard set and also notes\.txt, which playful did "
+                                             r"not write there"):
+            shard(ShardConfig(catalog=catalog, out=config.out, **other))
+    assert tree(tmp_path) == before
+
+
+def test_overwrite_replaces_a_shard_set_or_fills_an_empty_folder(catalog, tmp_path):
+    config = ShardConfig(catalog=catalog, out=tmp_path / "shards")
+    shard(config)
+    replaced = shard(ShardConfig(catalog=catalog, out=config.out, seed=3, overwrite=True))
+    assert not replaced.up_to_date
+    assert json.loads((config.out / fmt.MANIFEST_FILE).read_text())["options"]["seed"] == 3
+    (tmp_path / "empty").mkdir()
+    assert shard(ShardConfig(catalog=catalog, out=tmp_path / "empty", overwrite=True)).shards
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["empty", "shards"]
+
+
+def test_an_offset_that_leaves_no_pair_is_refused_naming_the_longest_recording(catalog, tmp_path):
+    longest = max(cat.read_recordings(catalog).column("frames_kept").to_pylist())
+    with pytest.raises(ValueError, match=rf"--offset {longest} leaves no .* longest recording has {longest} kept"):
+        shard(ShardConfig(catalog=catalog, out=tmp_path / "shards", offset=longest))
+    assert not (tmp_path / "shards").exists() and list(tmp_path.iterdir()) == []
+    with pytest.raises(ValueError, match=r"longest selected segment 8 \(--segment-frames 8\)"):
+        shard(ShardConfig(catalog=catalog, out=tmp_path / "shards", offset=12, segment_frames=8, val=0, fraction=0.1))
+    summary = shard(ShardConfig(catalog=catalog, out=tmp_path / "shards", offset=longest - 1))
+    assert sum(s["pairs"] for s in summary.splits.values()) > 0

@@ -9,6 +9,7 @@ import json
 import logging
 import pathlib
 import pickle
+import re
 import threading
 
 import cv2
@@ -336,6 +337,33 @@ def test_undecodable_jpeg_is_skipped_or_raises_in_strict(tmp_path):
     assert ds.stats.bad_samples == 2 and ds.stats.missing_partners == 2  # anchors 2 and 6
     with pytest.raises(ShardError, match=r"train-000000\.tar, sample a1_000005: JPEG does not decode"):
         list(frames(url, shuffle=0, strict=True))
+
+
+NESTED_JSON = b"[" * 200_000 + b"]" * 200_000  # RecursionError in json.loads, not a ValueError
+# A valid sample JSON padded past the 1 MiB limit: only the size check can turn it away.
+OVERSIZED_JSON = json.dumps(sample_json("a1", 5, 20, context=False) | {"pad": "x" * (1 << 20)}).encode()
+
+
+@pytest.mark.parametrize("member, reason", [(NESTED_JSON, "JSON does not parse (RecursionError"),
+                                            (OVERSIZED_JSON, "over the 1 MiB limit of a sample's JSON")])
+def test_hostile_json_members_are_bad_samples_or_raise_in_strict(tmp_path, monkeypatch, member, reason):
+    url = write_shard(tmp_path / "train-000000.tar", [("a1", 0, 20)], {"a1": 20}, extra={5: {"json": member}})
+    parsed, loads = [], json.loads
+    monkeypatch.setattr(json, "loads", lambda data, **kw: parsed.append(len(data)) or loads(data, **kw))
+    ds = pairs(url, shuffle=0)
+    assert {p["key"] for p in ds} == {sample_key("a1", t) for t in range(17) if t not in (2, 5)}
+    assert ds.stats.as_dict() == {"shards": 1, "bad_shards": 0, "samples": 19, "bad_samples": 1,
+                                  "dropped_members": 0, "missing_partners": 1}  # anchor 2 lost its partner
+    ds = frames(url, shuffle=0)
+    assert keys(ds) == [sample_key("a1", t) for t in range(20) if t != 5]
+    assert (ds.stats.samples, ds.stats.bad_samples) == (19, 1)
+    ds = actions(url, shuffle=0)
+    assert keys(ds) == [sample_key("a1", t) for t in range(19) if t % 5 != 4 and t != 5]
+    assert (ds.stats.samples, ds.stats.bad_samples) == (19, 1)
+    assert max(parsed) < 1 << 20  # the oversized member never reached json.loads
+    for view in (pairs, frames, actions):
+        with pytest.raises(ShardError, match=rf"train-000000\.tar, sample a1_000005: .*{re.escape(reason)}"):
+            list(view(url, shuffle=0, strict=True))
 
 
 def test_resampled_over_unreadable_shards_gives_up(tmp_path):

@@ -159,3 +159,120 @@ def test_init_folder_or_path_without_weights_is_named(tmp_path):
     with pytest.raises(ValueError, match=rf"{re.escape(str(junk))}: format 'something', "
                                          "expected 'playful-encoder' or 'playful-policy'"):
         build("ae", str(junk), tmp_path)
+
+
+# --- the checkpoint's own checks: tensor checksum, NaN, step ------------------------------------
+
+TINY = dict(objective="ae", steps=2, batch_size=8, image_size=64, workers=0, shuffle=50, log_every=1,
+            checkpoint_every=2)
+
+
+@pytest.fixture
+def run(play_shards, tmp_path):
+    """A finished 2-step ae run: checkpoint.pt and encoder.pt."""
+    out = tmp_path / "run"
+    train(TrainConfig(shards=play_shards, out=out, **TINY))
+    return out
+
+
+def resume_run(play_shards, out, **kw):
+    return train(TrainConfig(shards=play_shards, out=out, resume=True, **{**TINY, "steps": 3, **kw}))
+
+
+def flip_a_weight_byte(path) -> None:
+    """Flip one byte in the middle of the largest tensor's storage (a zip member torch.load does not check)."""
+    import zipfile
+
+    with zipfile.ZipFile(path) as zf:
+        info = max((i for i in zf.infolist() if "/data/" in i.filename), key=lambda i: i.file_size)
+    data = bytearray(path.read_bytes())
+    name_len, extra_len = (int.from_bytes(data[info.header_offset + k:info.header_offset + k + 2], "little")
+                           for k in (26, 28))
+    at = info.header_offset + 30 + name_len + extra_len + info.file_size // 2
+    data[at] ^= 0x01
+    path.write_bytes(bytes(data))
+
+
+def resave(path, change) -> None:
+    """Rewrite a run file with ``change`` applied and a checksum that matches: damage the checksum cannot see."""
+    state = ckpt.load_state_file(path, "run file")
+    change(state)
+    state["tensors_sha256"] = ckpt.tensors_sha256(state)
+    torch.save(state, path)
+
+
+def test_checkpoints_carry_a_tensor_checksum_that_survives_a_round_trip(run):
+    for name in (ckpt.CHECKPOINT, ckpt.ENCODER):
+        state = ckpt.load_state_file(run / name, "f")
+        assert state["format_version"] == ckpt.FORMAT_VERSION == 2
+        assert state["tensors_sha256"] == ckpt.tensors_sha256(state) and len(state["tensors_sha256"]) == 64
+    reordered = {"b": torch.ones(2), "a": {2: torch.zeros(1), 1: torch.arange(3)}}
+    assert ckpt.tensors_sha256(reordered) == ckpt.tensors_sha256({"a": {1: torch.arange(3), 2: torch.zeros(1)},
+                                                                   "b": torch.ones(2)})
+    assert ckpt.tensors_sha256(reordered) != ckpt.tensors_sha256({**reordered, "b": torch.ones(2, 1)})
+
+
+def test_a_flipped_byte_in_the_weights_is_refused_naming_the_file(play_shards, run, tmp_path):
+    flip_a_weight_byte(run / ckpt.CHECKPOINT)
+    assert ckpt.load_state_file(run / ckpt.CHECKPOINT, "c")["step"] == 2  # torch.load itself sees nothing
+    with pytest.raises(ValueError, match=rf"{re.escape(str(run / ckpt.CHECKPOINT))}: its tensors do not match the "
+                                         r"tensors_sha256 saved with them \(a different sum\): the file is damaged"):
+        resume_run(play_shards, run)
+    flip_a_weight_byte(run / ckpt.ENCODER)
+    with pytest.raises(ValueError, match=rf"{re.escape(str(run / ckpt.ENCODER))}: its tensors do not match"):
+        build("bc", str(run), tmp_path)
+
+
+def test_a_nan_checkpoint_is_named_as_the_file_not_the_learning_rate(play_shards, run, tmp_path):
+    resave(run / ckpt.CHECKPOINT, lambda s: s["model"].update({k: torch.full_like(v, float("nan"))
+                                                              for k, v in s["model"].items() if v.is_floating_point()}))
+    with pytest.raises(ValueError, match=rf"{re.escape(str(run / ckpt.CHECKPOINT))}: \d+ of \d+ tensors hold NaN or "
+                                         r"inf \(first /'model'/.*\); this file holds no usable weights") as err:
+        resume_run(play_shards, run)
+    assert "--lr" not in str(err.value)
+    resave(run / ckpt.ENCODER, lambda s: s["state_dict"].update({"features.0.bias": torch.full((64,), float("inf"))}))
+    with pytest.raises(ValueError, match=rf"{re.escape(str(run / ckpt.ENCODER))}: 1 of 6 tensors hold NaN or inf "
+                                         r"\(first /'state_dict'/'features.0.bias'\)"):
+        build("bc", str(run), tmp_path)
+
+
+def test_weights_holding_nan_are_not_saved(tmp_path):
+    path = tmp_path / ckpt.ENCODER
+    with pytest.raises(FloatingPointError, match=rf"{re.escape(str(path))}: not saved, 1 of 2 tensors hold NaN"):
+        ckpt.save(path, {"objective": "ae", "layers": 1,
+                         "state_dict": {"w": torch.ones(2), "b": torch.tensor([0.0, float("nan")])}})
+    assert list(tmp_path.iterdir()) == []
+
+
+@pytest.mark.parametrize("step", ["three", 2.5, None, True, -1])
+def test_a_checkpoint_step_that_is_not_a_whole_number_is_named(play_shards, run, step):
+    resave(run / ckpt.CHECKPOINT, lambda s: s.update(step=step))
+    with pytest.raises(ValueError, match=rf"{re.escape(str(run / ckpt.CHECKPOINT))}: step is {re.escape(repr(step))}, "
+                                         r"expected a whole number of steps >= 0"):
+        resume_run(play_shards, run)
+
+
+def test_a_checkpoint_data_position_of_the_wrong_shape_is_named(play_shards, run):
+    resave(run / ckpt.CHECKPOINT, lambda s: s.update(data={"epoch": "0"}))
+    with pytest.raises(ValueError, match=rf"{re.escape(str(run / ckpt.CHECKPOINT))}: data is \{{'epoch': '0'\}}"):
+        resume_run(play_shards, run)
+
+
+def test_version_1_files_load_unchecked_with_a_warning_and_version_2_needs_its_checksum(play_shards, run, caplog):
+    def downgrade(state):
+        state["format_version"] = 1
+        del state["tensors_sha256"]
+
+    for name in (ckpt.CHECKPOINT, ckpt.ENCODER):
+        state = ckpt.load_state_file(run / name, "f")
+        downgrade(state)
+        torch.save(state, run / name)
+    with caplog.at_level("WARNING", logger="playful.train.checkpoint"):
+        assert resume_run(play_shards, run).resumed_from == 2
+    assert f"{run / ckpt.CHECKPOINT}: format_version 1 carries no tensor checksum; loaded unchecked" in caplog.text
+    state = ckpt.load_state_file(run / ckpt.ENCODER, "f")
+    del state["tensors_sha256"]
+    torch.save(state, run / ckpt.ENCODER)
+    with pytest.raises(ValueError, match=r"encoder\.pt: its tensors do not match the tensors_sha256 saved with them "
+                                         r"\(missing\)"):
+        ckpt.init_convs(AlexNetEncoder(3).features, str(run), 3)

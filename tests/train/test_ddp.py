@@ -98,4 +98,4 @@ def test_every_rank_refuses_an_existing_run_instead_of_waiting(play_shards, tmp_
     mp.start_processes(_refused_rank, args=(2, _free_port(), str(play_shards), str(run), str(tmp_path)), nprocs=2,
                        join=True, start_method="spawn")  # returns: nobody is left at a barrier
     for rank in range(2):
-        assert "already holds a run" in (tmp_path / f"error-{rank}.txt").read_text()
+        assert "holds config.json but is not a playful run folder" in (tmp_path / f"error-{rank}.txt").read_text()
