@@ -145,10 +145,11 @@ def render(results: dict) -> str:
     table_arms = _arms(results, None)
     out = ["# play experiment", "",
            f"Preset `{e['config']['preset']}`, {e['config']['seeds']} seed(s), on {e['device']}, "
-           f"{e['train_hours']:.2f} h of training as the runs logged it ({e['hours']:.2f} h in this invocation). Test MSE of the BC policies on held-out demonstrations in environments seen in no "
-           "play recording and no training demonstration, in the shards' normalised action space (lower is "
-           "better); mean over seeds with its 95 % t-interval in brackets. A seed varies the training "
-           "(initialisation, batch order, augmentation), never the data.", "",
+           f"{e['train_hours']:.2f} h of training as the runs logged it ({e['hours']:.2f} h in this invocation). "
+           "Test MSE of the BC policies on held-out demonstrations in environments seen in no play recording "
+           "and no training demonstration, in the shards' normalised action space (lower is better); mean "
+           "over seeds with its 95 % t-interval in brackets. A seed varies the training (initialisation, "
+           "batch order, augmentation), never the data.", "",
            "## The paper's claims", "", *_claims(results), "",
            "## Table 1", "", *_table(results, table_arms), "",
            "The same policies on the validation split, held-out demonstrations in the training rooms (BC's "

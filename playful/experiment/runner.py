@@ -8,7 +8,6 @@ the experiment with the same numbers.
 
 from __future__ import annotations
 
-import json
 import logging
 import time
 import traceback
@@ -134,6 +133,3 @@ def run_one(spec: RunSpec, on_step) -> RunOutcome:
     error_file.unlink(missing_ok=True)
     return RunOutcome(spec.key, "trained", time.perf_counter() - start)
 
-
-def read_config(out: Path) -> dict:
-    return json.loads((Path(out) / CONFIG_FILE).read_text())
