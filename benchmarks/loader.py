@@ -64,7 +64,7 @@ def sample_json(recording: str, t: int, n: int, offset: int, context: bool) -> b
     valid = t < n - 1
     meta = {"key": sample_key(recording, t), "recording": recording, "recording_name": "GX010001",
             "env": "kitchen", "task": "play", "split": "train", "frame_index": t, "time": t / 10,
-            "pose": [0, 0, 0, 0, 0, 0, 1], "pose_valid": True, "action": [0.1, 0.0, 0.2] if valid else None,
+            "pose": [0, 0, 0, 0, 0, 0, 1], "pose_valid": True, "pose_segment": None, "action": [0.1, 0.0, 0.2] if valid else None,
             "raw_action": [0.01, 0.0, 0.02] if valid else None, "rot_delta": [0, 0, 0], "action_valid": valid,
             "gripper": 0.0, "partner": sample_key(recording, t + offset) if t + offset < n and not context else None,
             "offset": offset, "is_context": context}
