@@ -189,6 +189,9 @@ def _pose_lines(rows) -> list[str]:
         if r["pose_source"] != "none" and r["poses_valid"] < FEW_POSES * r["frames_kept"]:
             lines.append(f"[yellow]few poses[/] {escape(r['name'])}: {r['poses_valid']} of {r['frames_kept']} frames"
                          f" posed ({r['pose_source']})")
+    for r in ok:
+        for warning in r.get("warnings") or ():
+            lines.append(f"[yellow]warning[/] {escape(str(warning))}")
     return lines
 
 

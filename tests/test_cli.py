@@ -84,14 +84,16 @@ def test_ingest_summary_counts_posed_frames_and_names_recordings_with_few():
     from playful.cli import _pose_lines
 
     rows = [{"status": "ok", "name": "a", "pose_source": "vo+imu", "frames_kept": 100, "poses_valid": 99},
-            {"status": "ok", "name": "b", "pose_source": "vo+imu", "frames_kept": 50, "poses_valid": 50},
+            {"status": "ok", "name": "b", "pose_source": "vo+imu", "frames_kept": 50, "poses_valid": 50,
+             "warnings": ["b: the lens does not fit (epipolar error 3.1 px); check --calib"]},
             {"status": "ok", "name": "c", "pose_source": "vo", "frames_kept": 61, "poses_valid": 44},
             {"status": "ok", "name": "d", "pose_source": "none", "frames_kept": 10, "poses_valid": 0},
             {"status": "failed", "name": "e", "error": "truncated"}]
     assert _pose_lines(rows) == ["poses none: 1 recording, 10 frames without poses",
                                  "poses vo: 1 recording, 44 of 61 frames posed (72.1 %)",
                                  "poses vo+imu: 2 recordings, 149 of 150 frames posed (99.3 %)",
-                                 "[yellow]few poses[/] c: 44 of 61 frames posed (vo)"]
+                                 "[yellow]few poses[/] c: 44 of 61 frames posed (vo)",
+                                 "[yellow]warning[/] b: the lens does not fit (epipolar error 3.1 px); check --calib"]
 
 
 def test_ingest_bad_options_name_the_flag(tmp_path):

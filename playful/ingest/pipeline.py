@@ -94,6 +94,9 @@ def ingest_recording(rec: Recording, config: IngestConfig, progress: Progress | 
         times = np.asarray(spool.time)
         if feeder is not None:
             poses = feeder.poses(times)
+            if poses.warning is not None:  # the recording stays; its summary row says why to doubt it
+                log.warning("%s", poses.warning)
+                row.update(warnings=[poses.warning])
         elif poses_source is not None:
             poses = poses_source.at(times=times, source_indices=np.asarray(spool.source_index))
         else:

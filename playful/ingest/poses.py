@@ -70,6 +70,7 @@ class FramePoses:
     source: str          # "sidecar:tum" etc., "vo", "vo+imu", or "none"
     quality: np.ndarray | None = None  # (M,) VO inlier ratio, NaN where invalid; None for other sources
     segment: np.ndarray | None = None  # (M,) VO map segment, -1 where invalid: poses of two are not comparable
+    warning: str | None = None  # VO: why these poses are doubtful (a lens that does not fit), else None
 
 
 def _child(folder: Path, name: str, listings: dict[Path, dict[str, list[str]]]) -> Path | None:

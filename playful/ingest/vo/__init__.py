@@ -113,13 +113,17 @@ and always without IMU (``Tracker.wants``):
 
 Monocular scale is unknown: VO positions are in arbitrary units (the first
 baseline), so actions are normalised per recording (``run-max``, a robust
-maximum). ``quality`` is the PnP (or two-view) inlier ratio of each frame.
+maximum). ``quality`` is the PnP (or two-view) inlier ratio of each frame, times ``lens.WRONG_QUALITY``
+where the lens check (``lens``: epipolar errors of sampled frame pairs read through the given and the
+other camera model, with IMU rotations where there are; the refinement's reprojection errors) finds the
+camera model wrong; the ingest summary then carries a warning naming the recording, the figures and ``--calib``.
 
 Modules: ``tracker`` (KLT feature tracks), ``odometry`` (the state machine),
 ``solvers`` (triangulation, RANSAC solvers), ``refine`` (the windowed refinement),
 ``bundle`` (bundle adjustment), ``kernels`` (inner loops of those two compiled by numba, where
 ``compiled`` finds it can be used), ``imu`` (rotations from the gpmd track), ``feeder``
-(frames from the decoder, tracked and posed on two threads), ``mask`` (the ``--mask`` option),
+(frames from the decoder, tracked and posed on two threads), ``mask`` (the ``--mask`` option), ``lens``
+(does the camera model fit),
 ``metrics`` (accuracy against ground truth, for benchmarks and tests).
 Accuracy and cost: ``benchmarks/vo.py``.
 """

@@ -30,6 +30,7 @@ from playful.ingest.decode import VideoInfo, output_size, quarter_turns
 from playful.ingest.discover import Recording
 from playful.ingest.poses import FramePoses
 from playful.ingest.vo.imu import image_orientation, imu_rotation_source
+from playful.ingest.vo.lens import lens_warning
 from playful.ingest.vo.odometry import Observation, VisualOdometry, VOOptions
 
 log = logging.getLogger("playful.ingest")
@@ -57,8 +58,9 @@ class VOFeeder:
     see the module docstring); :meth:`poses` or :meth:`close` ends them.
     """
 
-    def __init__(self, vo, size: tuple[int, int], track_fps: float | None, label: str, threaded: bool = True):
-        self.vo, self.size, self.track_fps, self.label = vo, size, track_fps, label
+    def __init__(self, vo, size: tuple[int, int], track_fps: float | None, label: str, threaded: bool = True,
+                 name: str = "recording"):
+        self.vo, self.size, self.track_fps, self.label, self.name = vo, size, track_fps, label, name
         self._error: BaseException | None = None
         self._frames: queue.Queue | None = None
         self._observations: queue.Queue | None = None
@@ -90,7 +92,7 @@ class VOFeeder:
         vo = VisualOdometry(camera, VOOptions(mask=config.mask, track_size=config.vo_size), rot)
         fps = config.vo_fps or (VO_FPS_IMU if rot is not None else VO_FPS_NO_IMU)
         track_fps = fps if fps < info.fps * 0.999 else None
-        return cls(vo, (w, h), track_fps, "vo+imu" if rot is not None else "vo")
+        return cls(vo, (w, h), track_fps, "vo+imu" if rot is not None else "vo", name=str(rec.paths[0]))
 
     def __call__(self, frame, time: float, kept: bool = True) -> None:
         if self._frames is None:
@@ -164,8 +166,14 @@ class VOFeeder:
         self._join()
         if self._error is not None:
             raise self._error
-        T, valid, quality, segment = self.vo.finish().at(times)
-        return FramePoses(T, valid, self.label, quality, segment)
+        track = self.vo.finish()
+        T, valid, quality, segment = track.at(times)
+        if track.lens is not None:
+            log.info("%s: lens check: %s", self.name, track.lens.describe(self.vo.cam.model))
+        warning = lens_warning(track.lens, self.vo.cam, self.name)
+        if warning is not None:
+            quality = quality * track.lens.quality_factor
+        return FramePoses(T, valid, self.label, quality, segment, warning)
 
 
 _LUMA_8BIT = {"yuv420p", "yuvj420p", "yuv422p", "yuvj422p", "yuv444p", "yuvj444p", "nv12", "nv21", "gray"}

@@ -18,6 +18,7 @@ import cv2
 import numpy as np
 
 from playful.ingest.vo import compiled
+from playful.ingest.vo.lens import LensFit, LensSampler, lens_fit
 from playful.ingest.vo.mask import DEFAULT_MASK
 from playful.ingest.vo.refine import Refinement, adjust_window, observed_window
 from playful.ingest.vo.solvers import (
@@ -87,6 +88,7 @@ class VOTrack:
     quality: np.ndarray   # (N,) inlier ratio, NaN where invalid
     segment: np.ndarray   # (N,) int: map id; poses of different segments are not comparable
     imu: bool = False
+    lens: LensFit | None = None  # how well the camera model fits the tracked points (``lens``)
 
     def at(self, times: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         """(T_wc, valid, quality, segment) at kept-frame ``times`` (each a tracked frame's time).
@@ -167,6 +169,7 @@ class VisualOdometry:
         self.ransac = RANSAC_PX * s * self.px
         self.min_landmarks = MIN_INLIERS if self.imu is not None else MIN_LANDMARKS_NO_IMU
         self.tracker = Tracker.for_vo(camera, options.mask, self.imu is not None, options.max_features)
+        self.lens = LensSampler(self.f)  # pixel points of a few frame pairs, for the lens check (finish)
         self.frames: list[_Frame] = []
         self.R0_imu_inv = None
         self._last_R_imu: np.ndarray | None = None  # of the latest observed frame
@@ -220,6 +223,7 @@ class VisualOdometry:
                 R_imu = self.R0_imu_inv @ R
         last, self._last_R_imu = self._last_R_imu, R_imu
         ids, pts = self.tracker.track(gray, None if R_imu is None or last is None else R_imu.T @ last, kept)
+        self.lens.offer(ids, pts, R_imu)
         xn = self.cam.normalise(pts)
         normals = self._normalised_normals(pts, xn, self.tracker.normals) if self.tracker.edges else None
         return Observation(float(time), ids, xn, normals, R_imu)
@@ -251,8 +255,10 @@ class VisualOdometry:
             if fr.valid:
                 T[i, :3, :3], T[i, :3, 3] = fr.R, fr.C
                 valid[i], quality[i] = True, fr.quality
+        # the lens check, after the poses are done: it reads copies of tracked points and BA errors only
+        fit = lens_fit(self.cam, self.lens.pairs, None if self.refinement is None else self.refinement.residuals)
         track = VOTrack(np.array([f.time for f in self.frames]), T, valid, quality,
-                        np.array([f.segment for f in self.frames], dtype=np.int64), self.imu is not None)
+                        np.array([f.segment for f in self.frames], dtype=np.int64), self.imu is not None, fit)
         log.info("VO: %d of %d tracked frames valid, %d segments%s", int(valid.sum()), n, self.segment + 1,
                  " (IMU rotation)" if self.imu is not None else "")
         return track

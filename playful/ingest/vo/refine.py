@@ -97,6 +97,7 @@ class Refinement:
         self._held = 0                # poses the next window holds: none in a segment's first
         self._refined: dict = {}      # landmarks as the last window left them (those its held poses see)
         self._pool = ThreadPoolExecutor(1, thread_name_prefix="playful-ba") if threaded else None
+        self.residuals: list[tuple[float, int]] = []  # (p90 px, observations) of each window's first pass
         self._running: list[Future] = []
 
     def advance(self, frozen: int) -> None:
@@ -197,7 +198,7 @@ class Refinement:
 
     def _adjust(self, w: Window) -> None:
         X = np.array([self._refined.get(k, x) for k, x in zip(w.keys, w.X)])
-        out = adjust_window(w, X, self.focal, self.min_points)
+        out = adjust_window(w, X, self.focal, self.min_points, self.residuals)
         if out is None:  # the landmarks stay as the window before left them
             return
         R, C, X = out
@@ -255,7 +256,7 @@ def _member(ids: np.ndarray, known: np.ndarray) -> np.ndarray:
     return known[np.minimum(np.searchsorted(known, ids), len(known) - 1)] == ids
 
 
-def adjust_window(w: Window, X: np.ndarray, focal: float, min_points: int):
+def adjust_window(w: Window, X: np.ndarray, focal: float, min_points: int, residuals: list | None = None):
     """(R, C, X) of the window ``w`` adjusted from landmarks ``X``, its first ``w.held`` poses fixed
     (at least the first that sees enough landmarks); None where nothing could be adjusted.
 
@@ -264,11 +265,13 @@ def adjust_window(w: Window, X: np.ndarray, focal: float, min_points: int):
     the threads' timing. ``VisualOdometry`` holds one BLAS thread from start to end for that (see
     there); setting and restoring a limit around each adjustment did not work from two threads
     (threadpoolctl lets one thread set OpenBLAS's limit; the others' calls do nothing), and taking
-    turns stalled tracking 0.2 s a recording behind the refinement's windows."""
-    return _adjust_window(w, X, focal, min_points)
+    turns stalled tracking 0.2 s a recording behind the refinement's windows. ``residuals``: where
+    given, the first pass's (90th percentile of the pixel errors, observations) is appended (the
+    lens check, ``lens``)."""
+    return _adjust_window(w, X, focal, min_points, residuals)
 
 
-def _adjust_window(w: Window, X: np.ndarray, focal: float, min_points: int):
+def _adjust_window(w: Window, X: np.ndarray, focal: float, min_points: int, residuals: list | None = None):
     cam, pt, obs = w.cam, w.pt, w.obs
     n = len(w.frames)
     sees = np.bincount(cam, minlength=n) >= min_points
@@ -283,6 +286,8 @@ def _adjust_window(w: Window, X: np.ndarray, focal: float, min_points: int):
     try:
         R, C, X, err = bundle_adjust(R, C, X, cam, pt, obs, free, focal, huber_px=BA_HUBER_PX,
                                      normals=w.normals, along=BA_EDGE_ALONG)
+        if residuals is not None and len(err):
+            residuals.append((float(np.percentile(err, 90)), len(err)))
         # Huber's linear tails still let a track that slides along an edge or switches to another
         # corner pull every pose that sees it; a second pass without the observations that
         # disagree with the adjusted poses (ORB-SLAM's local BA does the same) takes its pull away

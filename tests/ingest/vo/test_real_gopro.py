@@ -22,6 +22,7 @@ def test_karma_is_labelled_with_gyro_rotations(gopro_dir, tmp_path):
     (row,) = summary.rows
     assert row["status"] == "ok" and row["pose_source"] == "vo+imu"
     assert (row["frames_kept"], row["poses_valid"]) == (61, 61)
+    assert "warnings" not in row  # the approximate GoPro Wide lens fits: no lens warning
     frames = pq.read_table(cat.frames_path(tmp_path / "cat", row["id"])).to_pydict()
     assert sum(frames["action_valid"]) >= 58
     # each step turns by what GYRO integrates to between the two kept frames (no CORI in this file;
