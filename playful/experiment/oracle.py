@@ -14,32 +14,18 @@ from __future__ import annotations
 
 import json
 import tarfile
-from dataclasses import asdict, dataclass
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
-
-from playful.experiment.ridge import fit_ridge, mse
 import pyarrow.parquet as pq
 
+from playful.experiment.ridge import RidgeScores, fit_and_score
 from playful.geometry import invert_pose, pose_from_tq
 from playful.shards import readers
 from playful.shards.format import INDEX_FILE
 
-__all__ = ["OracleResult", "oracle", "scene_state"]
-
-
-@dataclass(frozen=True)
-class OracleResult:
-    train_mse: float
-    val_mse: float
-    test_mse: float
-    penalty: float
-    state_dim: int
-    samples: dict[str, int]
-
-    def to_json_dict(self) -> dict:
-        return asdict(self)
+__all__ = ["oracle", "scene_state"]
 
 
 @dataclass(frozen=True)
@@ -107,7 +93,7 @@ def _samples(shards: Path, split: str):
                         yield meta["recording_name"], meta["env"], meta["time"], meta["action"]
 
 
-def oracle(task_shards: Path, videos: Path) -> OracleResult:
+def oracle(task_shards: Path, videos: Path) -> RidgeScores:
     """Ridge from the true scene state to the action; ValueError when the videos carry no synthetic truth."""
     task_shards, videos = Path(task_shards), Path(videos)
     tasks = set(pq.read_table(task_shards / INDEX_FILE, columns=["task"]).column("task").to_pylist())
@@ -131,7 +117,4 @@ def oracle(task_shards: Path, videos: Path) -> OracleResult:
         if not xs:
             raise ValueError(f"{task_shards}: split {split!r} has no sample with a valid action")
         data[split] = (_poly2(np.stack(xs)), np.asarray(ys, np.float64))
-    fit = fit_ridge(*data["train"], *data["val"])
-    scores = {split: mse(fit.predict(x), y) for split, (x, y) in data.items()}
-    return OracleResult(scores["train"], scores["val"], scores["test"], fit.penalty, data["train"][0].shape[1],
-                        {split: len(y) for split, (_, y) in data.items()})
+    return fit_and_score(data, per_feature=True)

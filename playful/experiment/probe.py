@@ -10,37 +10,23 @@ split and the test split is scored once.
 
 from __future__ import annotations
 
-from dataclasses import asdict, dataclass
 from pathlib import Path
 
 import numpy as np
 import torch
 import webdataset as wds
 
-from playful.experiment.ridge import fit_ridge, mse
+from playful.experiment.ridge import RidgeScores, fit_and_score
 from playful.shards import readers
 from playful.train.augment import center_view
 from playful.train.checkpoint import init_convs
 from playful.train.encoder import AlexNetEncoder, load_state_file
 from playful.train.objectives import channels_last
 
-__all__ = ["METHOD", "ProbeResult", "encoder_from_file", "features", "imagenet_encoder", "linear_probe",
+__all__ = ["METHOD", "encoder_from_file", "features", "imagenet_encoder", "linear_probe",
            "random_encoder"]
 
-METHOD = "ridge, centred, one overall scale, penalty on val"  # part of a cached probe's key
-
-
-@dataclass(frozen=True)
-class ProbeResult:
-    train_mse: float
-    val_mse: float
-    test_mse: float
-    penalty: float
-    dim: int
-    samples: dict[str, int]
-
-    def to_json_dict(self) -> dict:
-        return asdict(self)
+METHOD = "ridge, centred, one overall scale, penalty on val; RidgeScores"  # part of a cached probe's key
 
 
 def random_encoder(layers: int, seed: int) -> AlexNetEncoder:
@@ -82,11 +68,8 @@ def features(encoder: torch.nn.Module, shards: Path, split: str, *, image_size: 
     return np.concatenate(xs).astype(np.float64), np.concatenate(ys).astype(np.float64)
 
 
-def linear_probe(encoder: torch.nn.Module, shards: Path, *, image_size: int) -> ProbeResult:
+def linear_probe(encoder: torch.nn.Module, shards: Path, *, image_size: int) -> RidgeScores:
     """Ridge on the train split's features, penalty chosen on val, scored on test."""
     encoder = encoder.eval()
     data = {split: features(encoder, shards, split, image_size=image_size) for split in ("train", "val", "test")}
-    fit = fit_ridge(*data["train"], *data["val"], per_feature=False)
-    scores = {split: mse(fit.predict(x), y) for split, (x, y) in data.items()}
-    return ProbeResult(scores["train"], scores["val"], scores["test"], fit.penalty, data["train"][0].shape[1],
-                       {split: len(y) for split, (_, y) in data.items()})
+    return fit_and_score(data, per_feature=False)

@@ -9,11 +9,11 @@ keeps the one with the lowest validation MSE, so no test number ever chooses any
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import asdict, dataclass
 
 import numpy as np
 
-__all__ = ["PENALTIES", "Ridge", "fit_ridge", "mse"]
+__all__ = ["PENALTIES", "Ridge", "RidgeScores", "fit_and_score", "fit_ridge", "mse"]
 
 PENALTIES = tuple(10.0 ** k for k in range(-4, 5))  # relative to the number of train samples
 
@@ -63,3 +63,26 @@ def fit_ridge(x_train: np.ndarray, y_train: np.ndarray, x_val: np.ndarray, y_val
         if best is None or score < best.val_mse:
             best = Ridge(mean, scale, weights, bias, penalty, score)
     return best
+
+
+@dataclass(frozen=True)
+class RidgeScores:
+    """MSE on each split of a ridge fit on train with its penalty chosen on val."""
+
+    train_mse: float
+    val_mse: float
+    test_mse: float
+    penalty: float
+    features: int
+    samples: dict[str, int]
+
+    def to_json_dict(self) -> dict:
+        return asdict(self)
+
+
+def fit_and_score(data: dict[str, tuple[np.ndarray, np.ndarray]], *, per_feature: bool) -> RidgeScores:
+    """``data``: split -> (x, y) for train, val and test; fit on train, choose on val, score all three."""
+    fit = fit_ridge(*data["train"], *data["val"], per_feature=per_feature)
+    scores = {split: mse(fit.predict(x), y) for split, (x, y) in data.items()}
+    return RidgeScores(scores["train"], scores["val"], scores["test"], fit.penalty, data["train"][0].shape[1],
+                       {split: len(y) for split, (_, y) in data.items()})

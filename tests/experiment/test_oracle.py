@@ -29,7 +29,7 @@ def test_the_oracle_beats_the_mean_action_on_the_smoke_benchmark(smoke):
     config, _ = smoke
     shards, videos = config.out / "data" / "shards" / "push", config.out / "data" / "videos"
     result = oracle(shards, videos)
-    assert result.samples["test"] > 0 and result.state_dim > 22
+    assert result.samples["test"] > 0 and result.features > 22
     assert result.test_mse < 0.9 * mean_action(shards)["test_mse"]  # the true state says where to move
 
 

@@ -31,7 +31,7 @@ def test_probes_of_a_pretrained_and_a_random_encoder_score_every_split(smoke):
     pretrained = linear_probe(encoder_from_file(encoder_file), shards, image_size=64)
     random = linear_probe(random_encoder(3, 0), shards, image_size=64)
     for probe in (pretrained, random):
-        assert probe.dim == 384 and probe.samples["train"] > probe.samples["test"] > 0
+        assert probe.features == 384 and probe.samples["train"] > probe.samples["test"] > 0
         assert all(math.isfinite(v) and v > 0 for v in (probe.train_mse, probe.val_mse, probe.test_mse))
     # The report's numbers are these: computed, not copied.
     reported = result.results["diagnostics"]["probes"]["push"]["random (3 convs)"]
