@@ -433,7 +433,7 @@ def _names(text: str | None) -> tuple[str, ...] | None:
 @app.command()
 def experiment(
     out: Path = typer.Option(_default(ExperimentConfig, "out"), help="Folder for the data, every run and the report. A re-run with the same options skips finished runs and resumes killed ones."),
-    preset: str = typer.Option(_default(ExperimentConfig, "preset"), help="Budget and benchmark size: smoke (minutes, for tests), cpu (Table 1's main arms, both tasks, 3 seeds, about 1.4 h on 2 cores) or paper (224 px, 4,500 + 1,000 steps, batch 64; for a GPU)."),
+    preset: str = typer.Option(_default(ExperimentConfig, "preset"), help="Budget and benchmark size: smoke (minutes, for tests), cpu (Table 1's main arms, both tasks, 3 seeds, about 2 h on 2 cores) or paper (224 px, 4,500 + 1,000 steps, batch 64; for a GPU)."),
     arms: str = typer.Option(None, help="Table 1 columns, comma-separated: BC, PLAY, instance-BYOL, AE, VAE, BC-I, PLAY-I, AE-I, VAE-I, BC-OTHER. Default: the preset's."),
     ablations: str = typer.Option(None, help="Ablations, comma-separated: layers (pretraining 3/4/5 convs), fraction (1-100 % of play), demos (BC and BC-I on 2x demos). Default: the preset's; '' for none."),
     tasks: str = typer.Option(",".join(_default(ExperimentConfig, "tasks")), help="Downstream tasks, comma-separated."),

@@ -5,7 +5,7 @@ given explicitly override it. Every number here is the one source of its default
 
 * ``paper``: the paper's budget (224 px, 4,500 pretraining and 1,000 BC steps, batch
   64) on a benchmark of its size (about 30,000 play frames from 19 places); for a GPU.
-* ``cpu``: Table 1's main arms and BC-OTHER, both tasks, 3 seeds, in about 1.4 h on
+* ``cpu``: Table 1's main arms and BC-OTHER, both tasks, 3 seeds, in about 2 h on
   2 cores (the comment at ``PRESETS`` says why these steps).
 * ``smoke``: every arm and ablation on a tiny world in a few minutes, for the tests.
 """
@@ -84,11 +84,11 @@ PRESETS: dict[str, Preset] = {
         BenchmarkConfig(play_envs=("kitchen", "office", "garage"), train_envs=("kitchen", "office"),
                         test_envs=("library",), play_recordings=1, play_seconds=14.0, demos=3, test_demos=2),
         seeds=2, arms=TABLE_ARMS, ablations=tuple(ABLATIONS)),
-    # 64 px and batch 32 make a step cheap enough for 12 pretraining and 36 BC runs in 1.4 h on 2 cores.
+    # 64 px and batch 32 make a step cheap enough for 12 pretraining and 36 BC runs in about 2 h on 2 cores.
     # Measured (benchmarks/RESULTS.md): the pretraining losses show no downward trend after about 500 of
-    # the 1,200 steps; BC's validation MSE changes by 0-3 % (push) and 0-7 % (stack) over its last fifth.
+    # the 1,200 steps; at 500 BC steps stack's validation MSE still fell by up to 7 % over the last fifth.
     "cpu": Preset(
-        Budget(image_size=64, batch_size=32, pretrain_steps=1200, bc_steps=500, val_every=25, checkpoint_every=200),
+        Budget(image_size=64, batch_size=32, pretrain_steps=1200, bc_steps=800, val_every=25, checkpoint_every=200),
         BenchmarkConfig(play_envs=_BUILTIN[:9] + _MORE[:7], train_envs=_BUILTIN[:4], test_envs=_UNSEEN[:3],
                         play_recordings=2, play_seconds=100.0, demos=16, test_demos=12),
         seeds=3, arms=(*MAIN_ARMS, "BC-OTHER")),
