@@ -43,7 +43,7 @@ core. ``max-heromode.mp4``'s video 4 times over (remuxed, no telemetry) shows th
 longer recording has.
 
 Targets (issue 4): median <= 3 deg with IMU, <= 5 without; p90 <= 10; < 5 % invalid;
-scale median <= 0.2. Then, on the real files ``../shared/fixtures/gopro/max-heromode.mp4``
+scale median <= 0.2. Then, on the real files ``tests/fixtures/gopro/max-heromode.mp4``
 and ``karma.mp4`` (no translation truth), VO rotation deltas without IMU against
 the IMU rotation VO uses with it (CORI x IORI on the stabilised MAX file, GYRO on
 the HERO5), and against CORI alone where there is one.
@@ -76,7 +76,7 @@ from playful.ingest.poses import poses_at  # noqa: E402
 from playful.ingest.trajectories import read_trajectory  # noqa: E402
 from playful.ingest.vo.metrics import pose_metrics  # noqa: E402
 
-FIXTURES = Path(__file__).resolve().parents[1].parent / "shared" / "fixtures" / "gopro"
+FIXTURES = Path(__file__).resolve().parents[1] / "tests" / "fixtures" / "gopro"
 REAL_FILES = {"max-heromode.mp4": "GoPro MAX in HERO mode, 848x480 H.264 29.97 fps, stabilised, CORI and IORI",
               "karma.mp4": "HERO5 Black on the Karma drone, 854x480 H.264 29.97 fps, GYRO only"}
 

@@ -6,14 +6,13 @@ from pathlib import Path
 
 import pytest
 
-# ../shared/fixtures/gopro relative to the repository root
-GOPRO_DIR = Path(__file__).resolve().parents[1].parent / "shared" / "fixtures" / "gopro"
+# Real GoPro files travel with the tests (MIT, see its README.md), so every clone tests against them.
+GOPRO_DIR = Path(__file__).resolve().parent / "fixtures" / "gopro"
 
 
 @pytest.fixture(scope="session")
 def gopro_dir() -> Path:
-    if not (GOPRO_DIR / "karma.mp4").is_file():
-        pytest.skip(f"GoPro sample files not found in {GOPRO_DIR}")
+    assert (GOPRO_DIR / "karma.mp4").is_file(), f"GoPro sample files missing from {GOPRO_DIR}"
     return GOPRO_DIR
 
 

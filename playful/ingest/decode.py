@@ -35,7 +35,7 @@ import cv2
 import numpy as np
 
 from playful.ingest.frames_select import FrameSelector, SkipPlanner
-from playful.ingest.telemetry import find_gpmd_stream
+from playful.gopro.telemetry import find_gpmd_stream
 
 log = logging.getLogger(__name__)
 

@@ -1,6 +1,6 @@
 """Per-frame telemetry features: a recording's gpmd streams on one timeline, summarised per kept frame.
 
-Conventions (those of ``playful.ingest.camera_axes``; camera frame = OpenCV camera
+Conventions (those of ``playful.gopro.camera_axes``; camera frame = OpenCV camera
 frame, x right, y down, z forward):
 
 * ``imu_orientation`` (qx, qy, qz, qw): camera-to-world rotation from CORI, the
@@ -42,14 +42,14 @@ from pathlib import Path
 import numpy as np
 
 from playful.geometry import quat_conjugate, quat_multiply, quat_slerp
-from playful.ingest import gpmf
-from playful.ingest.camera_axes import (
+from playful.gopro import gpmf
+from playful.gopro.camera_axes import (
     cori_to_world_from_camera,
     grav_to_opencv,
     imu_to_opencv,
 )
-from playful.ingest.gpmf import GPMFError
-from playful.ingest.telemetry import Telemetry, read_telemetry
+from playful.gopro.gpmf import GPMFError
+from playful.gopro.telemetry import Telemetry, read_telemetry
 
 log = logging.getLogger(__name__)
 

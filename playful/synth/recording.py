@@ -31,7 +31,7 @@ import numpy as np
 
 from playful import __version__
 from playful.geometry import pose_to_tq
-from playful.ingest.gpmd_writer import add_gpmd_stream, encode_payloads, mux_payloads
+from playful.gopro.gpmd_writer import add_gpmd_stream, encode_payloads, mux_payloads
 from playful.synth.config import CODECS, SynthConfig
 from playful.synth.environments import make_scene
 from playful.synth.motion import Episode, make_episode

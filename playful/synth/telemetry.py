@@ -3,7 +3,7 @@
 ACCL and GYRO go out in GoPro's IMU axes and order, CORI as GoPro's
 world-to-camera quaternion relative to the first frame, GRAV as the gravity
 direction in the OpenCV camera frame: exactly the conventions a real camera uses,
-as written down in ``playful.ingest.camera_axes``. A reader that handles real
+as written down in ``playful.gopro.camera_axes``. A reader that handles real
 GoPro files therefore handles these, and the tests check both against the truth.
 """
 
@@ -12,8 +12,8 @@ from __future__ import annotations
 from fractions import Fraction
 
 
-from playful.ingest.camera_axes import cori_from_world_from_camera, opencv_to_imu
-from playful.ingest.telemetry import SensorSeries
+from playful.gopro.camera_axes import cori_from_world_from_camera, opencv_to_imu
+from playful.gopro.telemetry import SensorSeries
 from playful.synth.imu import frame_orientation_relative_to_start, gravity_in_camera
 from playful.synth.motion import Episode
 

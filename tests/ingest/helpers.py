@@ -5,8 +5,8 @@ from __future__ import annotations
 import av
 import numpy as np
 
-from playful.ingest.gpmd_writer import add_gpmd_stream, mux_payloads
-from playful.ingest.telemetry import SensorSeries
+from playful.gopro.gpmd_writer import add_gpmd_stream, mux_payloads
+from playful.gopro.telemetry import SensorSeries
 
 
 def write_mp4(path, payloads, *, seconds: float, fps: int = 30, gpmd: bool = True) -> None:

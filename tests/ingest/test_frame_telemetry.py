@@ -18,7 +18,7 @@ from playful.ingest.frame_telemetry import (
     gravity_from_accel,
     recording_telemetry,
 )
-from playful.ingest.gpmd_writer import encode_payloads
+from playful.gopro.gpmd_writer import encode_payloads
 from playful.synth import SynthConfig, synth
 from tests.ingest.helpers import imu_series, write_mp4
 

@@ -13,12 +13,12 @@ from playful.geometry import (
     quat_to_matrix,
     rotvec_to_matrix,
 )
-from playful.ingest.camera_axes import (
+from playful.gopro.camera_axes import (
     cori_to_world_from_camera,
     grav_to_opencv,
     imu_to_opencv,
 )
-from playful.ingest.telemetry import read_telemetry
+from playful.gopro.telemetry import read_telemetry
 from playful.synth import SynthConfig, synth
 from playful.synth.environments import make_scene
 from playful.synth.motion import make_episode

@@ -23,7 +23,7 @@ def image_orientation(paths, chapter_offsets, joined):
     """
     from playful.geometry import quat_conjugate, quat_multiply, quat_normalize, wxyz_to_xyzw
     from playful.ingest.frame_telemetry import Stream, sample
-    from playful.ingest.telemetry import read_telemetry
+    from playful.gopro.telemetry import read_telemetry
 
     if joined is None or joined.orientation is None or len(joined.orientation.times) < 2:
         return None

@@ -2,8 +2,8 @@
 
 :func:`encode_payloads` splits series into ~1 s payloads with GoPro's usual wire
 types and scales; :func:`add_gpmd_stream` + :func:`mux_payloads` put them in an
-MP4 beside a video stream. What this writes, ``playful.ingest.telemetry`` and
-GoPro's reference parser read back (tests/ingest/test_gpmd_writer.py).
+MP4 beside a video stream. What this writes, ``playful.gopro.telemetry`` and
+GoPro's reference parser read back (tests/gopro/test_gpmd_writer.py).
 """
 
 from __future__ import annotations
@@ -17,8 +17,8 @@ from typing import Sequence
 import av
 import numpy as np
 
-from playful.ingest import gpmf
-from playful.ingest.telemetry import HANDLER_NAME, Payload, SensorSeries, decode_payloads
+from playful.gopro import gpmf
+from playful.gopro.telemetry import HANDLER_NAME, Payload, SensorSeries, decode_payloads
 
 log = logging.getLogger(__name__)
 

@@ -22,7 +22,7 @@ its MP4 duration implies (a recording stopped early in it, while the container
 gives it the usual 1.001 s) is given the span its samples fill at the rate of the
 earlier payloads, for its sample times and for the first-sample fit.
 
-Writing lives in ``playful.ingest.gpmd_writer``.
+Writing lives in ``playful.gopro.gpmd_writer``.
 """
 
 from __future__ import annotations
@@ -36,8 +36,8 @@ from typing import Iterator, Sequence
 import av
 import numpy as np
 
-from playful.ingest import gpmf
-from playful.ingest.gpmf import GPMFError, KLV
+from playful.gopro import gpmf
+from playful.gopro.gpmf import GPMFError, KLV
 
 log = logging.getLogger(__name__)
 

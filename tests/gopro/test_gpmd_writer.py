@@ -8,9 +8,9 @@ import av
 import numpy as np
 import pytest
 
-from playful.ingest import gpmf, gpmd_writer
-from playful.ingest.gpmd_writer import encode_payloads
-from playful.ingest.telemetry import (
+from playful.gopro import gpmf, gpmd_writer
+from playful.gopro.gpmd_writer import encode_payloads
+from playful.gopro.telemetry import (
     SensorSeries, decode_payloads, read_telemetry)
 from tests.ingest.helpers import imu_series, write_mp4
 
@@ -102,6 +102,6 @@ def test_encode_rejects_bad_series():
 def test_timing_the_format_cannot_carry_is_logged(caplog):
     t = np.arange(1.5, 3.0, 0.005)  # starts mid-payload: the reference's rate check fails
     series = SensorSeries("ACCL", "", "", t, np.zeros((len(t), 3)))
-    with caplog.at_level(logging.WARNING, logger="playful.ingest.telemetry"):
+    with caplog.at_level(logging.WARNING, logger="playful.gopro.telemetry"):
         encode_payloads([series], duration=3.0)
     assert "ACCL: payload timing reproduces sample times only to" in caplog.text

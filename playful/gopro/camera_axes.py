@@ -15,7 +15,7 @@ What the reference parser (gpmf-parser, after ORIN/ORIO or MTRX) returns:
 * **IORI** is the image orientation relative to the body; the stabilised video
   image follows CORI ⊗ IORI.
 
-How this was established (tests/ingest/test_telemetry.py re-checks it):
+How this was established (tests/gopro/test_telemetry.py re-checks it):
 
 1. Z = up: ACCL Z ≈ +9.7 m/s² in every fixture (issue #132: "positive gravity is
    correct"); in karma.mp4 (HERO5 on a gimbal) horizontal image flow is +185 px/s

@@ -9,8 +9,8 @@ import numpy as np
 import pytest
 
 from playful import geometry
-from playful.ingest import camera_axes, gpmf
-from playful.ingest.telemetry import (
+from playful.gopro import camera_axes, gpmf
+from playful.gopro.telemetry import (
     Payload, decode_payloads, read_telemetry)
 
 FILES = ("karma.mp4", "max-heromode.mp4")

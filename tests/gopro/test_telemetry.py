@@ -7,10 +7,10 @@ import av
 import numpy as np
 import pytest
 
-from playful.ingest import gpmf
-from playful.ingest.gpmf import GPMFError
-from playful.ingest.gpmd_writer import encode_payloads
-from playful.ingest.telemetry import (
+from playful.gopro import gpmf
+from playful.gopro.gpmf import GPMFError
+from playful.gopro.gpmd_writer import encode_payloads
+from playful.gopro.telemetry import (
     Payload, TelemetryFileError, decode_payloads, read_gpmd_payloads, read_telemetry)
 from tests.ingest.helpers import imu_series, write_mp4
 
