@@ -24,7 +24,7 @@ import pyarrow.parquet as pq
 
 from playful.experiment.arms import FRACTIONS
 from playful.experiment.config import TASKS, BenchmarkConfig
-from playful.ingest.catalog import write_json_atomic
+from playful.atomic import write_json_atomic
 from playful.shards.format import INDEX_FILE, MANIFEST_FILE
 
 log = logging.getLogger(__name__)

@@ -22,7 +22,7 @@ import numpy as np
 import pyarrow.parquet as pq
 import torch
 
-from playful.ingest.catalog import write_json_atomic
+from playful.atomic import write_json_atomic
 from playful.shards.format import INDEX_FILE
 from playful.train.encoder import CONV_INDEX
 

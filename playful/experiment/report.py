@@ -21,7 +21,7 @@ from playful.experiment.claims import compare, evaluate_claims
 from playful.experiment.markdown import render
 from playful.experiment.scores import arm_results, score_cells
 from playful.experiment.stats import mean_ci
-from playful.ingest.catalog import write_json_atomic
+from playful.atomic import write_json_atomic
 from playful.train.report import write_png
 from playful.train.run_dir import read_metrics
 

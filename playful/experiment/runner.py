@@ -19,7 +19,7 @@ from playful.experiment.arms import ARMS, arms_for
 from playful.experiment.benchmark import prepare_data
 from playful.experiment.config import ExperimentConfig
 from playful.experiment.plan import Plan, RunSpec, make_plan
-from playful.ingest.catalog import write_json_atomic
+from playful.atomic import write_json_atomic
 from playful.train.checkpoint import CHECKPOINT, ENCODER, POLICY
 
 log = logging.getLogger(__name__)

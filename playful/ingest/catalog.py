@@ -30,6 +30,7 @@ from pathlib import Path
 import pyarrow as pa
 import pyarrow.parquet as pq
 
+from playful.atomic import PARTIAL, partial
 from playful.ingest.lock import process_alive
 
 log = logging.getLogger(__name__)
@@ -40,7 +41,6 @@ CATALOG_JSON = "catalog.json"
 RECORDINGS_FILE = "recordings.parquet"
 FRAMES_DIR = "frames"
 STATE_DIR = "state"
-PARTIAL = ".partial"  # <name>.partial-<pid>: being written by process pid
 ORPHAN_GRACE = 5.0  # s a killed run's worker gets to die before its files are left for a later run
 ROW_GROUP = 256  # frames per Parquet row group: bounds memory while writing and reading
 
@@ -108,19 +108,6 @@ def frames_path(catalog: Path, recording_id: str) -> Path:
 
 def state_path(catalog: Path, recording_id: str) -> Path:
     return Path(catalog) / STATE_DIR / f"{recording_id}.json"
-
-
-def partial(path: Path) -> Path:
-    """This process's temporary name for ``path``."""
-    return path.with_name(f"{path.name}{PARTIAL}-{os.getpid()}")
-
-
-def write_json_atomic(path: Path, record: dict, *, allow_nan: bool = True) -> None:
-    """Deterministic, readable JSON under a temporary name, then renamed."""
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = partial(path)
-    tmp.write_text(json.dumps(record, indent=2, sort_keys=True, allow_nan=allow_nan) + "\n")
-    os.replace(tmp, path)
 
 
 def write_frames(path: Path, batches: Iterable[pa.RecordBatch]) -> int:

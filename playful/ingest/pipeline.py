@@ -20,6 +20,7 @@ import numpy as np
 import pyarrow as pa
 
 from playful import __version__
+from playful.atomic import partial, write_json_atomic
 from playful.geometry import pose_to_tq
 from playful.ingest import catalog as cat
 from playful.ingest.actions import Actions, compute_actions
@@ -79,7 +80,7 @@ def json_settings(settings: dict) -> str:
 def ingest_recording(rec: Recording, config: IngestConfig, progress: Progress | None = None) -> dict:
     """Write ``frames/<id>.parquet`` and ``state/<id>.json``; return the recording's row."""
     row = base_row(rec, config)
-    spool = Spool(cat.partial(cat.frames_path(config.out, rec.id).with_suffix(".jpegs")))
+    spool = Spool(partial(cat.frames_path(config.out, rec.id).with_suffix(".jpegs")))
     feeder = None
     try:
         info = probe(rec.paths)
@@ -120,7 +121,7 @@ def ingest_recording(rec: Recording, config: IngestConfig, progress: Progress | 
         if feeder is not None:
             feeder.close()
         spool.path.unlink(missing_ok=True)
-    cat.write_json_atomic(cat.state_path(config.out, rec.id), row)
+    write_json_atomic(cat.state_path(config.out, rec.id), row)
     return row
 
 

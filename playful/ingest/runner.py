@@ -36,6 +36,7 @@ from concurrent.futures.process import BrokenProcessPool
 from dataclasses import dataclass, replace
 from pathlib import Path
 
+from playful.atomic import write_json_atomic
 from playful.ingest import catalog as cat
 from playful.ingest.config import IngestConfig, settings_fingerprint
 from playful.ingest.decode import probe
@@ -152,7 +153,7 @@ def prepare_catalog(config: IngestConfig) -> None:
             (out / cat.RECORDINGS_FILE).unlink(missing_ok=True)
     try:
         out.mkdir(parents=True, exist_ok=True)
-        cat.write_json_atomic(meta_path, wanted)
+        write_json_atomic(meta_path, wanted)
     except OSError as err:
         raise ValueError(f"--out {out} is not writable: {err.strerror or err}") from err
     removed = cat.remove_partials(out)
@@ -204,7 +205,7 @@ def is_done(config: IngestConfig, rec: Recording) -> bool:
             and cat.frames_path(config.out, rec.id).exists())
     paths = [str(p) for p in rec.paths]
     if done and row.get("source_files") != paths:
-        cat.write_json_atomic(path, row | {"source_files": paths, "name": rec.name})
+        write_json_atomic(path, row | {"source_files": paths, "name": rec.name})
     return done
 
 
@@ -345,7 +346,7 @@ def _after_crash(recs: list[Recording], config: IngestConfig):
                 yield pool.submit(_work, rec, config).result()
         except BrokenProcessPool:
             row = base_row(rec, config) | {"error": f"{rec.paths[0]}: the decoder crashed on this file"}
-            cat.write_json_atomic(cat.state_path(config.out, rec.id), row)
+            write_json_atomic(cat.state_path(config.out, rec.id), row)
             yield row
 
 

@@ -25,6 +25,7 @@ import pyarrow as pa
 import pyarrow.parquet as pq
 
 from playful import __version__
+from playful.atomic import write_json_atomic
 from playful.ingest import catalog as cat
 
 from . import format as fmt
@@ -183,9 +184,9 @@ def wids_index(split: str, shards: list[dict]) -> dict:
 def write_descriptors(folder: Path, manifest: dict) -> None:
     """The per-split wids indexes, then manifest.json (last: its presence marks a finished set)."""
     for split in manifest["splits"]:
-        cat.write_json_atomic(Path(folder) / fmt.WIDS_PATTERN.format(split=split),
+        write_json_atomic(Path(folder) / fmt.WIDS_PATTERN.format(split=split),
                               wids_index(split, manifest["shards"]), allow_nan=False)
-    cat.write_json_atomic(Path(folder) / fmt.MANIFEST_FILE, manifest, allow_nan=False)
+    write_json_atomic(Path(folder) / fmt.MANIFEST_FILE, manifest, allow_nan=False)
 
 
 def file_sha256(path: Path) -> str:

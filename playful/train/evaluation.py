@@ -19,7 +19,7 @@ import torch
 import torch.nn.functional as F
 import webdataset as wds
 
-from playful.ingest.catalog import write_json_atomic
+from playful.atomic import write_json_atomic
 from playful.shards import readers
 from playful.train.augment import center_view
 from playful.train.checkpoint import load_model_state, load_policy

@@ -21,7 +21,7 @@ import shutil
 from pathlib import Path
 
 from playful import __version__
-from playful.ingest.catalog import write_json_atomic
+from playful.atomic import write_json_atomic
 from playful.overwrite import Output, check_replaceable, json_record
 from playful.train.checkpoint import CHECKPOINT, ENCODER, POLICY, remove_temporary
 from playful.train.config import TrainConfig

@@ -11,6 +11,7 @@ import time
 import pytest
 from typer.testing import CliRunner
 
+from playful.atomic import PARTIAL
 from playful.cli import app
 from playful.ingest import catalog as cat
 from playful.ingest.lock import LOCK_FILE, CatalogBusy, catalog_lock
@@ -98,7 +99,7 @@ def test_two_ingests_at_once_both_end_with_the_complete_catalog(videos, tmp_path
     assert second.wait(timeout=300) == 0, second.stderr.read()
     assert catalog_content(out) == catalog_content(tmp_path / "reference")
     assert all(r["status"] == "ok" for r in cat.read_recordings(out).to_pylist())
-    assert not list(out.rglob(f"*{cat.PARTIAL}*"))
+    assert not list(out.rglob(f"*{PARTIAL}*"))
 
 
 def test_shard_reads_the_catalog_only_when_no_ingest_writes_it(synth_catalog, tmp_path):

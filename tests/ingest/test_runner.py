@@ -15,6 +15,7 @@ import numpy as np
 import pyarrow.parquet as pq
 import pytest
 
+from playful.atomic import PARTIAL
 from playful.geometry import relative_actions
 from playful.ingest import IngestConfig, ingest
 from playful.ingest import catalog as cat
@@ -177,7 +178,7 @@ def test_bad_inputs_are_rows_not_crashes(videos, tmp_path):
         assert rows[name]["status"] == "error" and words in rows[name]["error"], rows[name]["error"]
         assert not cat.frames_path(tmp_path / "cat", rows[name]["id"]).exists()
     assert rows["GX010001"]["status"] == rows["GX010002"]["status"] == "ok"
-    assert not list((tmp_path / "cat").rglob(f"*{cat.PARTIAL}*"))
+    assert not list((tmp_path / "cat").rglob(f"*{PARTIAL}*"))
 
 
 def test_damage_mid_stream_keeps_the_good_frames_and_counts_the_lost(videos, tmp_path):
@@ -252,7 +253,7 @@ def test_sigkill_at_any_moment_then_rerun_gives_the_uninterrupted_catalog(tmp_pa
     assert any(0 < n < 4 for n in done_after_kill), f"no kill landed mid-run: {done_after_kill}"
     subprocess.run(command + ["--out", str(killed)], check=True)
     assert catalog_content(killed) == catalog_content(tmp_path / "reference")
-    assert not list(killed.rglob(f"*{cat.PARTIAL}*"))
+    assert not list(killed.rglob(f"*{PARTIAL}*"))
 
 
 def test_task_demonstrations_ingest_with_their_task_tag_and_gripper(tmp_path):
@@ -326,7 +327,7 @@ def test_workers_die_with_a_killed_main_process_and_a_rerun_completes(tmp_path):
             os.kill(pid, signal.SIGKILL)
     subprocess.run(command + ["--out", str(out)], check=True)  # at once
     assert catalog_content(out) == catalog_content(tmp_path / "reference")
-    assert not list(out.rglob(f"*{cat.PARTIAL}*"))
+    assert not list(out.rglob(f"*{PARTIAL}*"))
 
 
 def test_a_fixed_file_replaces_its_error_row(videos, tmp_path):
