@@ -86,7 +86,9 @@ PRESETS: dict[str, Preset] = {
         seeds=2, arms=TABLE_ARMS, ablations=tuple(ABLATIONS)),
     # 64 px and batch 32 make a step cheap enough for 12 pretraining and 36 BC runs in about 2 h on 2 cores.
     # Measured (benchmarks/RESULTS.md): the pretraining losses show no downward trend after about 500 of
-    # the 1,200 steps; at 500 BC steps stack's validation MSE still fell by up to 7 % over the last fifth.
+    # the 1,200 steps. BC's validation MSE (training rooms) still falls 1-8 % over the last fifth of 800
+    # steps, while its test MSE in unseen rooms does not follow (stack's rose from 500 to 800 steps), so
+    # more BC steps would spend the budget on fitting the training rooms.
     "cpu": Preset(
         Budget(image_size=64, batch_size=32, pretrain_steps=1200, bc_steps=800, val_every=25, checkpoint_every=200),
         BenchmarkConfig(play_envs=_BUILTIN[:9] + _MORE[:7], train_envs=_BUILTIN[:4], test_envs=_UNSEEN[:3],
