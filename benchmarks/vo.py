@@ -5,11 +5,11 @@
     python benchmarks/vo.py --videos /tmp/vo/bench   # reuse recordings made before (play/ and push/ inside)
     python benchmarks/vo.py --seeds 1 2 3 4 5 6 7    # 7 synthetic sets: figures per set and over all of them
 
-No-IMU VO is sensitive to its input: ``RANSAC_PX`` at 1.49 instead of 1.5 turns
-seed 1's pooled play p90 from 6.5 to 77.5 deg (one recording's map goes wrong),
-and another set of recordings gives another p90 (seed 1: 6.5, seed 2: 17.1 deg).
-Judge a change on several seeds (``--seeds``, pooled over all sets at the end),
-not on one set's p90, and against the spread of the VO's own RANSAC draws
+No-IMU VO is sensitive to its input: a change as small as ``VOTuning.ransac_px``
+1.49 instead of 1.5 can turn one set's pooled play p90 from single digits to tens
+of degrees (one recording's map goes wrong), and another set of recordings gives
+another p90. Judge a change on several seeds (``--seeds``, pooled over all sets at
+the end), not on one set's p90, and against the spread of the VO's own RANSAC draws
 (``benchmarks/vo_noise.py``).
 
 For every recording it runs ``play ingest`` three times (fps 5, size 256, one
@@ -65,7 +65,7 @@ import numpy as np
 import pyarrow.parquet as pq
 
 # the checkout this script is in, before an installed playful (as in vo_noise.py): run from another
-# worktree, it measured whichever checkout the editable install points at
+# worktree, it would otherwise measure whichever checkout the editable install points at
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from playful.geometry import matrix_to_rotvec, pose_from_tq, quat_to_matrix  # noqa: E402
@@ -90,16 +90,16 @@ def make_videos(root: Path, recordings: int, seconds: float, seed: int, fps: flo
                               size=(640, 480), workers=1, seed=seed))
 
 
-def run_ingest(video: Path, out: Path, **options) -> tuple[dict, dict, float, float]:
+def run_ingest(video: Path, out: Path, **options) -> tuple[cat.RecordingRow, dict, float, float]:
     """(row, frames, wall s, CPU s of all threads) of one single-worker ingest."""
     shutil.rmtree(out, ignore_errors=True)
     t0, c0 = time.perf_counter(), time.process_time()
     summary = ingest(IngestConfig(videos=video, out=out, fps=5, size=256, workers=1, decode_threads=1, **options))
     elapsed, cpu = time.perf_counter() - t0, time.process_time() - c0
     (row,) = summary.rows
-    if row["status"] != "ok":
-        raise SystemExit(f"{video}: {row['error']}")
-    return row, pq.read_table(cat.frames_path(out, row["id"])).to_pydict(), elapsed, cpu
+    if not row.ok:
+        raise SystemExit(f"{video}: {row.error}")
+    return row, pq.read_table(cat.frames_path(out, row.id)).to_pydict(), elapsed, cpu
 
 
 def fastest(runs: list[tuple]) -> tuple:
@@ -173,7 +173,7 @@ def folder_with(video: Path, folder: Path) -> Path:
 def cpu_by_thread():
     """CPU seconds of each of the ingest's threads while inside: the decoder (this thread), the VO's
     tracking and state machine (``VOFeeder``) and the refinement's windows."""
-    from playful.ingest.vo.feeder import VOFeeder
+    from playful.ingest.vo_feeder import VOFeeder
     from playful.ingest.vo.refine import Refinement
 
     cpu = {"decoder": 0.0, "tracking": 0.0, "state machine": 0.0, "refinement": 0.0}
@@ -285,8 +285,9 @@ def real_file(tmp: Path, path: Path, about: str) -> None:
     if both.any():
         c = np.sum(a0[both] * a1[both], 1) / np.linalg.norm(a0[both], axis=1) / np.linalg.norm(a1[both], axis=1)
         ang = np.degrees(np.arccos(np.clip(c, -1, 1)))
-        print(f"  translation direction, VO with IMU vs without (no truth; agreement only): median {np.median(ang):.1f} deg,"
-              f" p90 {np.percentile(ang, 90):.1f} over {both.sum()} steps with both norms > 0.05")
+        print(f"  translation direction, VO with IMU vs without (no truth; agreement only): "
+              f"median {np.median(ang):.1f} deg, p90 {np.percentile(ang, 90):.1f} over {both.sum()} steps "
+              f"with both norms > 0.05")
 
 
 def looped(path: Path, times: int, out: Path) -> Path:
@@ -325,7 +326,7 @@ def long_recording(tmp: Path, path: Path, times: int = 4) -> None:
     t_none, c_none = min(t for t, _ in nones), min(c for _, c in nones)
     row, _, el, cpu_s = fastest([run_ingest(video.parent, tmp / "long_vo", poses="vo", vo_imu=False)
                                  for _ in range(2)])
-    print(f"  {path.name} {times} times over ({row['poses_valid']} of {row['frames_kept']} kept frames posed), "
+    print(f"  {path.name} {times} times over ({row.poses_valid} of {row.frames_kept} kept frames posed), "
           f"VO without IMU: ingest {el:.2f} s vs {t_none:.2f} s = {el / t_none:.2f}x (CPU {cpu_s / c_none:.2f}x)")
 
 
@@ -340,8 +341,8 @@ def speed(files: list[Path], tmp: Path) -> None:
         t_none, c_none = min(r[2] for r in nones), min(r[3] for r in nones)
         runs = [run_ingest(videos, tmp / "speed_vo", poses="vo") for _ in range(2)]
         row, t_vo, c_vo = runs[0][0], min(r[2] for r in runs), min(r[3] for r in runs)
-        print(f"\nspeed {f.name}: ingest {t_vo:.2f} s with VO ({row['pose_source']}, {row['poses_valid']} of "
-              f"{row['frames_kept']} kept frames posed) vs {t_none:.2f} s without = {t_vo / t_none:.2f}x (target <= 1.5x; "
+        print(f"\nspeed {f.name}: ingest {t_vo:.2f} s with VO ({row.pose_source}, {row.poses_valid} of "
+              f"{row.frames_kept} kept frames posed) vs {t_none:.2f} s without = {t_vo / t_none:.2f}x (target <= 1.5x; "
               f"CPU {c_vo / c_none:.2f}x)")
 
 
@@ -357,7 +358,8 @@ def memory(video: Path, frames_at_least: int = 800) -> None:
 
     from playful.ingest.calibration import load_calibration
     from playful.ingest.frame_telemetry import recording_telemetry
-    from playful.ingest.vo import VisualOdometry, VOOptions, imu_rotation_source
+    from playful.ingest.imu_rotation import imu_rotation_source
+from playful.ingest.vo import VOOptions, make_odometry
 
     cam = load_calibration(video.with_suffix(".intrinsics.json"))
     with av.open(str(video)) as container:
@@ -368,14 +370,14 @@ def memory(video: Path, frames_at_least: int = 800) -> None:
     rotation = imu_rotation_source(recording_telemetry([video], [0.0]))
     print(f"\nmemory ({video.name} {repeats} times over, {len(frames)} tracked frames)")
     for imu in (True, False):
-        vo = VisualOdometry(cam, VOOptions(use_imu=imu), (lambda t: rotation(t % length)) if imu else None)
+        vo = make_odometry(cam, VOOptions(use_imu=imu), (lambda t: rotation(t % length)) if imu else None)
         held, tracks = {}, []
         tracemalloc.start()
         for i, (gray, t) in enumerate(frames):
             vo.add(gray, t)
             tracks.append(vo.frames[-1].ids.nbytes + vo.frames[-1].xn.nbytes if vo.frames[-1].ids is not None else 0)
             if i >= len(frames) // 4 and i % 25 == 0:
-                for fut in getattr(vo.refinement, "_running", []):
+                for fut in getattr(getattr(vo, "refinement", None), "_running", []):
                     fut.result()  # the worker's windows in flight are not what stays
                 held[i] = tracemalloc.get_traced_memory()[0]
         tracemalloc.stop()

@@ -3,90 +3,32 @@
     python benchmarks/vo_noise.py --videos /tmp/vo-sets --json base.json   # 7 synthetic sets, 6 draws, no IMU
     python benchmarks/vo_noise.py --videos /tmp/vo-sets --baseline base.json   # after a change, against it
     python benchmarks/vo_noise.py --seeds 1 2 --draws 3 --imu   # quicker; with IMU rotations too
+    python benchmarks/vo_noise.py --seeds 8 9 10 --video-fps 30   # held-out sets, 30 fps video
 
-On 2 cores the first line takes about 6 minutes: 3 to make the sets (kept in
-``--videos`` for the next run), half a minute to capture the VO's input, 2 for
-the replays.
+On 2 cores the first line takes about 6 minutes: 3 to make the sets (kept in ``--videos``
+for the next run), half a minute to capture the VO's input, 2 for the replays.
 
-Why: without IMU, one synthetic set's figures move by several degrees with a change
-that only alters which RANSAC samples are drawn (``benchmarks/vo.py``'s docstring
-has an example), so one set's p90 cannot tell a better VO from a luckier one. Each
-draw here (``VOOptions.seed``) is another, equally likely run of the same VO on the
-same frames: it reseeds the VO's own solvers and hands OpenCV's RANSAC and USAC
-(homography, essential matrix, PnP) the points in another order, so that they draw
-other samples too. A change is worth keeping when it moves the pooled count of bad
-steps (direction error over 10 deg, among the moving steps of all recordings of a
-kind) by more than its spread over the draws, and makes no set worse in every draw.
-Any change to the VO's input (another tracker setting, another point set) also
-changes OpenCV's samples, which is why the draws must reach them: reseeding only the
-VO's own solvers gave a spread a sixth as wide (no IMU, seven sets, six draws, at db9a96a: play
-93-103 bad steps against 100-164 with the draws reaching OpenCV), and changes looked better or
-worse than they were.
+What it measures: without IMU, one synthetic set's figures move by several degrees with a
+change that only alters which RANSAC samples are drawn, so one set's p90 cannot tell a
+better VO from a luckier one. Each draw here (``VOOptions.seed``) is another, equally likely
+run of the same VO on the same frames: it reseeds the VO's own solvers and hands OpenCV's
+RANSAC and USAC (homography, essential matrix, PnP) the points in another order, so that
+they draw other samples too (any change to the VO's input changes OpenCV's samples, so the
+draws must reach them). Each recording, made as ``benchmarks/vo.py`` makes them (under
+``--videos``: seed<N>/play and seed<N>/push with several ``--seeds``), is ingested once with
+``--poses vo`` while the grey frames and IMU rotations the VO is offered are recorded; the
+odometry then runs on them again for every draw, with the ingest's pacing
+(``Tracker.wants``) and options (draw 0 gives the ingest's poses), in ``--workers`` processes.
 
-How: each recording, made as ``benchmarks/vo.py`` makes them (under ``--videos``:
-seed<N>/play and seed<N>/push with several ``--seeds``), is ingested once with
-``--poses vo`` while the grey frames and IMU rotations the VO is offered are
-recorded. ``VisualOdometry`` then runs on them again for every draw, with the
-ingest's pacing (``Tracker.wants``) and options: draw 0 gives the ingest's poses.
-The replays run in ``--workers`` processes. Figures are those of ``benchmarks/vo.py``
-(steps where the true camera moves more than 1 cm between kept frames), and the bad
-steps are also counted by true step length: without IMU, on the seven default sets,
-30 % of play's and 18 % of push's 1-2 cm steps are bad, against 6 and 2 % of those
-over 8 cm (short steps have the least parallax, so small rotation errors turn them).
-Measured at 0bfbf37 (six draws): play 80-145 bad steps (mean 104.5) of about 1030, push
-21-32 (25.5) of 468; pooled p90 7.1-18.0 and 6.1-7.5 deg.
-
-The default sets are 10 fps video, which the VO tracks frame by frame. A camera's 30 fps
-(``--video-fps 30``, the same seeds: other recordings) makes the VO track a subset, at
-``--vo-fps``: at 10 (the ingest's default without IMU) play 77-109 bad steps (mean 88.8) of
-about 1040, pooled p90 7.4-10.8 deg, push 22-35 (26.3), p90 6.4-8.7; at 15, play 108-124
-(114.5), p90 10.3-13.9, push 37-53 (47.2), p90 8.1-11.6 (six draws, measured at 98ac71b).
-On sets 8-10 (``--seeds 8 9 10``, not used to choose): play 29-52 (43.2) against 42-69 (53.7),
-push 21-29 (25.5) against 23-33 (28.0).
-
-Edge normals in the refinement (session 11; invalid frames unchanged, IMU poses bit-identical),
-mean bad steps before -> after:
-
-    sets                      draws   play             push
-    10 fps, 1-7               8       104.2 -> 94.4    24.8 -> 16.6
-    10 fps, 8-10 (holdout)    16       43.6 -> 43.3    27.1 -> 26.2
-    30 fps, 1-7               6        89.0 -> 83.8    26.3 -> 14.5
-    30 fps, 8-10 (holdout)    6        41.3 -> 36.3    25.5 -> 26.2
-
-and then with E's rotation by decomposition (440be40, 6 % less VO CPU): play 94.4, 83.0, 39.8,
-34.2; push 16.5, 17.7, 26.1, 24.8 (the same rows).
-
-Dropping edge points at detection instead helped push as much (30 fps: 14.8) but raised
-play's invalid frames to 4.1-5.6 %, and made play on the 30 fps sets worse (109.8): in a
-plain room the edges are most of what constrains the rotation.
-
-Tracking's local bundle adjustment (session 12: the latest 20 frames every 5, tracking going on
-from the result; play's invalid frames, in the table's order, 3.89 -> 3.94, 2.60 -> 2.60,
-3.32 -> 3.24, 3.00 -> 3.02 %), mean bad steps before -> after, and draws whose pooled p90 is at
-most 10 deg:
-
-    sets                      draws   play                     push
-    10 fps, 1-7               8        94.4 -> 76.8 (6 -> 8)   16.5 -> 10.2 (8 -> 8)
-    10 fps, 8-10 (holdout)    16       39.8 -> 40.4 (12 -> 13)  26.1 -> 21.8 (2 -> 4)
-    30 fps, 1-7               6        83.0 -> 75.7 (5 -> 6)   17.7 -> 13.2 (6 -> 6)
-    30 fps, 8-10 (holdout)    6        34.2 -> 38.0 (6 -> 5)   24.8 -> 21.7 (1 -> 2)
-
-It costs time: the no-IMU ingest of max-heromode.mp4 went from 1.49x to 1.96x the plain one.
-Tracking on a thread of its own, the two bundle adjustments no longer waiting for each other,
-and cheaper block sums (poses unchanged: these tables, with and without IMU, to the step) then
-took it from 2.4-2.8x to 1.9-2.2x in the same runs (a busier machine than the 1.96x), and the
-replays' VO CPU from 29.9 to 26.0 ms per kept frame. The bundle adjustment's blocks from one
-product and its Schur product by bands (session 14: the same method, other rounding) moved the
-bad steps within the spread: play 80.0 -> 77.9 and push 10.1 -> 10.1 (10 fps sets 1-7, 8 draws),
-play 38.8 -> 38.4 and push 20.5 -> 22.0 (sets 8-10, 8 draws). The CPU figure here is only
-comparable between runs made close together: this machine's speed drifts by a third over hours.
-Compare CPU by replaying one feed with both checkouts, alternating (max-heromode.mp4's: 0.87x).
-Its blocks in numba's kernels (session 15, ``bundle_kernels``: the same sums in another order)
-moved them within the spread again: play 77.9 -> 78.4 and push 10.1 -> 10.1 (1-7, 8 draws),
-38.4 -> 38.8 and 22.0 -> 20.5 (8-10, 8 draws), 83.5 -> 79.2 and 14.2 -> 14.2 (30 fps, 4 draws);
-and the known-rotation centre's RANSAC compiled too: play 78.4 -> 79.5, 38.8 -> 39.0, 79.2 -> 76.8,
-push 10.1 -> 10.1, 20.5 -> 21.6, 14.2 -> 14.2 (the same rows), VO CPU 14.6 -> 13.5 ms per kept
-frame (runs made within the hour).
+How to read it: per draw, the pooled figures of each kind (steps where the true camera
+moves more than 1 cm between kept frames, as in ``benchmarks/vo.py``): median and p90
+direction error, bad steps (over ``BAD_DEG``), invalid frames, recordings whose p90 is over
+``BAD_DEG``; the bad steps by true step length (short steps have the least parallax, so
+small rotation errors turn them); each set's p90, '!' where it misses in every draw. A
+change is worth keeping when it moves the pooled count of bad steps by more than its spread
+over the draws (``--baseline`` says whether it lies outside the baseline's range), and makes
+no set worse in every draw. Compare CPU only between runs made close together, at the same
+``--workers``. Current figures: ``benchmarks/RESULTS.md``.
 """
 
 from __future__ import annotations
@@ -114,9 +56,11 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 import playful  # noqa: E402
 from playful.ingest.poses import poses_at  # noqa: E402
 from playful.ingest.trajectories import read_trajectory  # noqa: E402
-from playful.ingest.vo.feeder import VO_FPS_NO_IMU, VOFeeder  # noqa: E402
+from playful.ingest.vo_feeder import VO_FPS_NO_IMU, VOFeeder  # noqa: E402
+from playful.ingest.vo.imu_aided import ImuAidedOdometry  # noqa: E402
 from playful.ingest.vo.metrics import pose_metrics  # noqa: E402
-from playful.ingest.vo.odometry import VisualOdometry, VOOptions  # noqa: E402
+from playful.ingest.vo.odometry import make_odometry  # noqa: E402
+from playful.ingest.vo.options import VOOptions  # noqa: E402
 from vo import make_videos, pct, pool, run_ingest, set_folder  # noqa: E402 - benchmarks/vo.py, beside this script
 
 BAD_DEG = 10.0  # a step's direction error that counts as bad: the p90 target
@@ -145,8 +89,9 @@ def recording_vo_input(into: list):
 
     def observe(self, frame, time, kept):
         gray = frame if isinstance(frame, np.ndarray) else self._grey(frame)
+        imu = isinstance(self.vo, ImuAidedOdometry)
         into.append((self.vo.cam, self.vo.opt, (gray.copy(), float(time), kept),
-                     None if self.vo.imu is None else self.vo.imu(float(time))))
+                     self.vo.rotation(float(time)) if imu else None))
         return original(self, gray, time, kept)
 
     VOFeeder._observe = observe
@@ -183,8 +128,8 @@ def replay(task: tuple[int, bool, int]) -> tuple[dict, float]:
     i, imu, draw = task
     c = CAPTURES[i]
     rotation = {t: R for (_, t, _), R in zip(c.frames, c.imu)}
-    vo = VisualOdometry(c.camera, dataclasses.replace(c.options, use_imu=imu, seed=draw),
-                        rotation.get if imu else None)
+    vo = make_odometry(c.camera, dataclasses.replace(c.options, use_imu=imu, seed=draw),
+                       rotation.get if imu else None)
     cpu = time.process_time()
     for gray, t, kept in c.frames:
         if vo.tracker.wants(kept):
@@ -269,8 +214,8 @@ def report(summary: dict, draws: list[int], sets: list[int], baseline: dict | No
         print("  bad steps by the true step length, mean over the draws:")
         for kind in ("play", "push"):
             bad, steps = (np.mean(data[kind][key], axis=0) for key in ("bad_by_length", "steps_by_length"))
-            print(f"    {kind}: " + "; ".join(
-                f"{band_name(j)} {b:.1f}/{n:.0f} ({100 * b / max(n, 1):.1f} %)" for j, (b, n) in enumerate(zip(bad, steps))))
+            print(f"    {kind}: " + "; ".join(f"{band_name(j)} {b:.1f}/{n:.0f} ({100 * b / max(n, 1):.1f} %)"
+                                          for j, (b, n) in enumerate(zip(bad, steps))))
         print(f"  p90 of each set (sets {' '.join(map(str, sets))}) in every draw; "
               f"'!' where over {BAD_DEG:g} in all draws")
         for kind in ("play", "push"):

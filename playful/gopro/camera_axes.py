@@ -34,7 +34,7 @@ Confidence: high for Z and Y, CORI and GRAV; medium-high for the sign of X (it
 rests on right-handedness and on CORI/GRAV consistency, not on a strong lateral
 signal). IORI: the stabilised image of max-heromode.mp4 follows CORI ⊗ IORI; visual
 odometry's rotation deltas match it within a median 0.10°, against 1.7° for CORI
-alone (tests/ingest/test_vo.py). Not checked: MAGN (MAX writes 4 elements, no ORIN).
+alone (tests/ingest/vo/test_visual_only.py). Not checked: MAGN (MAX writes 4 elements, no ORIN).
 Old firmware without ORIN (hero6.raw) is returned in raw order; GoPro documents
 HERO6 as "Y,-X,Z" (ORIN "YxZ") and Fusion as "-Y,X,Z" (ORIN "yXZ"): pass that as
 ``raw_order`` to :func:`imu_to_opencv`.

@@ -19,16 +19,12 @@ or, where they cannot be used (``compiled``), in numpy (``_NumpyBlocks``: one
 batched product gives them all; the centre's step is taken with the sign that makes
 its Jacobian the point's). Both give the same adjustment but for rounding. The
 pose-point coupling is a dense (6 poses x 3 points) matrix: for the VO's windows (at
-most ``refine.BA_WINDOW`` poses, a few hundred points) BLAS forms the Schur
-complement faster than a ``scipy.sparse`` product, and on the long windows it takes
-only the band of pose pairs that share points (``_bands``). No scipy, whose import
-alone cost a third of a second of each no-IMU ingest. (``scipy.optimize.least_squares``
-with LSMR converged too slowly on these problems; its sparse direct solve on the
-full system was slower.) On the
-captured windows of ``max-heromode.mp4`` the kernels take 0.34x (tracking's 20-pose
-windows: 2.6 ms against 7.5) and 0.49x (the refinement's 60: 30 ms against 62) the
-numpy path's time; what is left is mostly the Schur product and the solve. Without
-IMU that made the ingest of the GoPro fixtures 0.7-0.8x as long.
+most ``VOTuning.ba_window`` poses, a few hundred points) BLAS forms the Schur
+complement faster than a sparse product would, and on the long windows it takes
+only the band of pose pairs that share points (``_bands``). What is left is mostly
+the Schur product and the solve. No scipy: its import alone would be a noticeable
+share of a short no-IMU ingest, and its general least-squares solvers converge too
+slowly on these problems.
 """
 
 from __future__ import annotations
@@ -194,8 +190,10 @@ class _NumpyBlocks:
         a, b = (f / z)[:, None], -f * Y[:, :2] / (z ** 2)[:, None]
         G = np.empty((len(z), 2, 6))
         # d/dw of R_wc exp([w]): dY/dw = [Y]x, whose rows are (0, -Y2, Y1), (Y2, 0, -Y0), (-Y1, Y0, 0)
-        G[:, 0, 0], G[:, 0, 1], G[:, 0, 2] = -b[:, 0] * Y[:, 1], a[:, 0] * -Y[:, 2] + b[:, 0] * Y[:, 0], a[:, 0] * Y[:, 1]
-        G[:, 1, 0], G[:, 1, 1], G[:, 1, 2] = a[:, 0] * Y[:, 2] - b[:, 1] * Y[:, 1], b[:, 1] * Y[:, 0], -a[:, 0] * Y[:, 0]
+        G[:, 0, 0], G[:, 0, 1] = -b[:, 0] * Y[:, 1], a[:, 0] * -Y[:, 2] + b[:, 0] * Y[:, 0]
+        G[:, 0, 2] = a[:, 0] * Y[:, 1]
+        G[:, 1, 0], G[:, 1, 1] = a[:, 0] * Y[:, 2] - b[:, 1] * Y[:, 1], b[:, 1] * Y[:, 0]
+        G[:, 1, 2] = -a[:, 0] * Y[:, 0]
         G[:, 0, 3:] = a * Rk[:, :, 0] + b[:, :1] * Rk[:, :, 2]  # d/dX = P R_cw
         G[:, 1, 3:] = a * Rk[:, :, 1] + b[:, 1:] * Rk[:, :, 2]
         if len(self.on_edge):

@@ -4,8 +4,8 @@ Without IMU the VO's inner loops (the bundle adjustment's per-observation work, 
 known-rotation centre's RANSAC) run in numba's kernels; where numba cannot be imported (not
 installed, or a release that refuses this numpy) or cannot compile or cache them (a read-only
 install and home), they run in numpy instead, with a warning, once: the same method, to
-rounding, 1.25-1.4x the time of a vision-only ingest (the GoPro fixtures). With IMU the VO needs neither, and
-numba is never imported.
+rounding, and a slower vision-only ingest. With IMU the VO needs neither, and numba is never
+imported.
 """
 
 from __future__ import annotations

@@ -5,12 +5,10 @@ known-rotation centre's RANSAC (:func:`solvers.centre_known_rotation`).
 
 Their numpy versions spend their time in per-call overhead, not arithmetic: a bundle
 adjustment's blocks are 2 x 6, a tracking window has about 1300 observations, and each
-iteration makes some forty numpy calls (1.8 ms an iteration in a tracking window, 13 in a
-refinement window); the centre's 64 hypotheses and three reweighted solves take 0.8 ms a frame.
-Without IMU the bundle adjustments were half the VO's CPU, on the ingest's critical path. Here
-one loop over the observations forms every block (a tracking window then takes a third of the
-time, a refinement window half; what is left is numpy's Schur product and solve), and the kernels
-release the GIL, so the refinement's thread and tracking adjust at the same time. The same sums,
+iteration makes some forty numpy calls; without IMU the bundle adjustments are on the
+ingest's critical path. Here one loop over the observations forms every block (what is left
+is numpy's Schur product and solve), and the kernels release the GIL, so the refinement's
+thread and tracking adjust at the same time. The same sums,
 added in another order: the results agree with the numpy versions to rounding
 (``tests/ingest/vo/test_bundle.py``, ``test_solvers.py``). Compiled on first use and cached
 (numba's ``cache=True``: beside this file, or in the user's cache directory where that is

@@ -41,7 +41,7 @@ MAX_PAIRS = 16       # pairs kept; fewer than MIN_PAIRS give no verdict
 MIN_PAIRS = 3
 RANSAC_PX = 1.0      # inlier threshold of the essential matrices, px at the centre
 MAX_POINTS = 100     # of a pair, evenly taken
-E_ITERS = 200        # USAC draws of an essential matrix at most (USAC: 1.4 ms a pair, RANSAC 10 ms)
+E_ITERS = 200        # USAC draws of an essential matrix at most (USAC: a tenth of RANSAC's time)
 # the verdict, set from 10 synthetic 8 s recordings (4 rooms; 5 pinhole 90 deg, 5 fisheye 150 deg) read
 # with their right model and with the other one (same focal length), 90th percentiles in px:
 # - with IMU, right: epipolar 0.39-1.72 px, 0.08-0.58 of the other reading's; wrong: 2.02-5.34 px,

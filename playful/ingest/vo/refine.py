@@ -2,13 +2,13 @@
 
 Every segment's poses and landmarks are refined together (``bundle``), so that
 rotations and depths share the evidence of all frames that see a point instead
-of one frame's PnP. :class:`Refinement` takes each window of ``BA_WINDOW`` poses
+of one frame's PnP. :class:`Refinement` takes each window of ``ba_window`` poses
 as soon as its frames are frozen (nothing the state machine does can change them
-any more: ``VisualOdometry._frozen``), while the recording is still being tracked,
+any more: ``frames.frozen_before``), while the recording is still being tracked,
 and adjusts it on a thread of its own; the last window of a segment waits for the
-segment's end. So the adjustment no longer waits for the decoder to finish, and
-frames let their tracks go once their window has taken its observations
-(memory grows by the poses alone, whatever the recording's length).
+segment's end. So the adjustment overlaps decoding, and frames let their tracks go
+once their window has taken its observations (memory grows by the poses alone,
+whatever the recording's length).
 
 A window starts from the landmarks as tracking had triangulated them when it was
 taken, or as the window before left them (the same points seen by the poses both
@@ -21,13 +21,13 @@ Landmarks are keyed by map: a track triangulated again by a later map of the
 segment is another point (the maps' coordinates agree only as well as the
 replacement's scale guess). Each frame observes its own map's landmarks, a map's
 first view also those of the map before, which links them. Only landmarks seen
-``BA_MIN_VIEWS`` times and poses that see ``min_points`` of them take part; the
+``ba_min_views`` times and poses that see ``min_points`` of them take part; the
 others keep their poses. Each window is adjusted twice: the second time without
-the observations the first left more than ``BA_GATE_PX`` off.
+the observations the first left more than ``ba_gate_px`` off.
 
-Tracking's own local adjustment (``VisualOdometry._local_adjust``) builds its
-windows with :func:`observed_window` and adjusts them with :func:`adjust_window`,
-in the thread that runs the state machine.
+Tracking's own local adjustment (:func:`adjust_latest`) builds its windows with
+:func:`observed_window` and adjusts them with :func:`adjust_window`, in the thread
+that runs the state machine. Figures: ``VOTuning``'s ``ba_*`` and ``local_ba_*``.
 """
 
 from __future__ import annotations
@@ -39,24 +39,19 @@ from dataclasses import dataclass
 import numpy as np
 
 from playful.ingest.vo.bundle import bundle_adjust
+from playful.ingest.vo.options import VOTuning
 
 log = logging.getLogger("playful.ingest.vo")
 
-__all__ = ["Refinement", "adjust_window", "observed_window", "refine_segments"]
-
-BA_MIN_VIEWS = 3       # observations of a landmark that enter the bundle adjustment
-BA_WINDOW = 60         # poses per bundle adjustment (a segment is refined in overlapping windows)
-BA_OVERLAP = 15        # ... of which the first are held from the window before
-BA_HUBER_PX = 0.5      # px where the bundle adjustment's loss turns linear: about twice the KLT noise
-BA_EDGE_ALONG = 0.1    # an observation on an edge counts along it by this share (it slides there)
-BA_GATE_PX = 1.5       # px: observations further than this from the adjusted poses leave for a second pass
+__all__ = ["Refinement", "adjust_latest", "adjust_window", "observed_window", "refine_segments"]
 
 
-def refine_segments(frames: list, points: dict, map_first: dict, focal: float, min_points: int) -> None:
+def refine_segments(frames: list, points: dict, map_first: dict, focal: float, min_points: int,
+                    tuning: VOTuning = VOTuning()) -> None:
     """Refine in place the poses (``R``, ``C``) of the valid ``frames`` of a finished track, starting
     from the landmarks ``points`` (``(map, track id) -> (3,)``, left as they are); ``map_first``
     gives each map's first view."""
-    Refinement(frames, dict(points), map_first, focal, min_points, threaded=False).finish()  # it prunes them
+    Refinement(frames, dict(points), map_first, focal, min_points, threaded=False, tuning=tuning).finish()
 
 
 @dataclass
@@ -83,9 +78,9 @@ class Refinement:
     """
 
     def __init__(self, frames: list, points: dict, map_first: dict, focal: float, min_points: int,
-                 threaded: bool = True):
+                 threaded: bool = True, tuning: VOTuning = VOTuning()):
         self.frames, self.points, self.map_first = frames, points, map_first
-        self.focal, self.min_points = focal, min_points
+        self.focal, self.min_points, self.tuning = focal, min_points, tuning
         self.taken = 0                # frames before this index are taken (their windows, if any, too)
         self._maps: list[tuple[int, ...]] = []  # the maps each frame of the open segment observes
         self._map = -1                # the map of the latest taken frame
@@ -119,9 +114,9 @@ class Refinement:
                 self._maps.append(maps)
                 if len(self._sel) == 1:
                     self._forget()
-            if len(self._sel) - self._start >= BA_WINDOW:
+            if len(self._sel) - self._start >= self.tuning.ba_window:
                 self._take()
-                self._start += BA_WINDOW - BA_OVERLAP
+                self._start += self.tuning.ba_window - self.tuning.ba_overlap
                 self._forget()
         self.taken = max(self.taken, frozen)
         done = [fut for fut in self._running if fut.done()]
@@ -175,17 +170,17 @@ class Refinement:
         """The open segment's last windows, as the loop over a finished segment runs them."""
         while len(self._sel) - self._start >= 3 and self._ran_to < len(self._sel):
             self._take()
-            if self._start + BA_WINDOW >= len(self._sel):
+            if self._start + self.tuning.ba_window >= len(self._sel):
                 break
-            self._start += BA_WINDOW - BA_OVERLAP
+            self._start += self.tuning.ba_window - self.tuning.ba_overlap
 
     def _take(self) -> None:
-        # windows of BA_WINDOW poses, each holding the last BA_OVERLAP of the one before (their
+        # windows of ba_window poses, each holding the last ba_overlap of the one before (their
         # pose and scale carry on): the cost stays linear in the recording's length
-        stop = self._start + BA_WINDOW
+        stop = self._start + self.tuning.ba_window
         self._ran_to = stop
         window = self._window(self._sel[self._start:stop], self._maps[self._start:stop], self._held)
-        self._held = BA_OVERLAP
+        self._held = self.tuning.ba_overlap
         if window is None:
             return
         if self._pool is None:
@@ -194,25 +189,26 @@ class Refinement:
             self._running.append(self._pool.submit(self._adjust, window))
 
     def _window(self, frames: list, maps: list, held: int) -> Window | None:
-        return observed_window(frames, maps, self.points, held, self.min_points)
+        return observed_window(frames, maps, self.points, held, self.min_points, self.tuning.ba_min_views)
 
     def _adjust(self, w: Window) -> None:
         X = np.array([self._refined.get(k, x) for k, x in zip(w.keys, w.X)])
-        out = adjust_window(w, X, self.focal, self.min_points, self.residuals)
+        out = adjust_window(w, X, self.focal, self.min_points, self.residuals, self.tuning)
         if out is None:  # the landmarks stay as the window before left them
             return
         R, C, X = out
         for f, Ri, Ci in zip(w.frames, R, C):
             f.R, f.C = Ri, Ci
-        # the next window holds the last BA_OVERLAP poses: a landmark it shares with this one is
+        # the next window holds the last ba_overlap poses: a landmark it shares with this one is
         # seen by them (a track is followed without gaps), so only those are kept
-        seen = set(np.unique(w.pt[w.cam >= len(w.frames) - BA_OVERLAP]).tolist())
+        seen = set(np.unique(w.pt[w.cam >= len(w.frames) - self.tuning.ba_overlap]).tolist())
         self._refined = {w.keys[u]: X[u] for u in seen}
 
 
-def observed_window(frames: list, maps: list, points: dict, held: int, min_points: int) -> Window | None:
+def observed_window(frames: list, maps: list, points: dict, held: int, min_points: int,
+                    min_views: int = VOTuning.ba_min_views) -> Window | None:
     """The window of ``frames`` (``maps[i]``: the maps frame i observes) over the landmarks of
-    ``points`` (``(map, track id) -> (3,)``) they see ``BA_MIN_VIEWS`` times; None when there are
+    ``points`` (``(map, track id) -> (3,)``) they see ``min_views`` times; None when there are
     too few observations to adjust. Observations in frame order, landmarks in order of first sight."""
     order = list(dict.fromkeys(m for fm in maps for m in fm))  # the maps seen, each a small integer
     slot = {m: i for i, m in enumerate(order)}
@@ -236,7 +232,7 @@ def observed_window(frames: list, maps: list, points: dict, held: int, min_point
     rank[np.argsort(first)] = np.arange(len(first))
     pt = rank[inverse]
     # points seen once or twice constrain little; poses seeing few points stay as they are
-    keep = np.bincount(pt)[pt] >= BA_MIN_VIEWS
+    keep = np.bincount(pt)[pt] >= min_views
     if keep.sum() < 3 * min_points:
         return None
     obs = np.concatenate([f.xn[j] for f, j in rows])[keep]
@@ -256,22 +252,39 @@ def _member(ids: np.ndarray, known: np.ndarray) -> np.ndarray:
     return known[np.minimum(np.searchsorted(known, ids), len(known) - 1)] == ids
 
 
-def adjust_window(w: Window, X: np.ndarray, focal: float, min_points: int, residuals: list | None = None):
+def adjust_latest(frames: list, landmarks: dict, map_id: int, focal: float, min_points: int,
+                  tuning: VOTuning = VOTuning()) -> list[tuple[int, np.ndarray]] | None:
+    """Tracking's local adjustment: the latest ``local_ba_frames`` of ``frames`` (a map's valid frames
+    in time order; the oldest ``local_ba_held`` of them stay) and the ``landmarks`` (track id ->
+    (3,)) of map ``map_id`` they see, adjusted. The poses change in place (the anchors of their
+    tracks hold the same arrays); the adjusted landmarks come back as (track id, point), None where
+    nothing could be adjusted."""
+    frames = frames[-tuning.local_ba_frames:]
+    if len(frames) <= tuning.local_ba_held + 2:
+        return None
+    points = {(map_id, t): x for t, x in landmarks.items()}
+    w = observed_window(frames, [(map_id,)] * len(frames), points, tuning.local_ba_held, min_points,
+                        tuning.ba_min_views)
+    out = None if w is None else adjust_window(w, w.X, focal, min_points, tuning=tuning)
+    if out is None:
+        return None
+    R, C, X = out
+    for f, Ri, Ci in zip(frames, R, C):
+        f.R[...], f.C[...] = Ri, Ci
+    return [(t, x) for (_, t), x in zip(w.keys, X)]
+
+
+def adjust_window(w: Window, X: np.ndarray, focal: float, min_points: int, residuals: list | None = None,
+                  tuning: VOTuning = VOTuning()):
     """(R, C, X) of the window ``w`` adjusted from landmarks ``X``, its first ``w.held`` poses fixed
     (at least the first that sees enough landmarks); None where nothing could be adjusted.
 
     The refinement's thread and tracking's local adjustment call this at once. The BLAS thread
-    count must not change meanwhile: OpenBLAS then sums otherwise, and the poses would depend on
-    the threads' timing. ``VisualOdometry`` holds one BLAS thread from start to end for that (see
-    there); setting and restoring a limit around each adjustment did not work from two threads
-    (threadpoolctl lets one thread set OpenBLAS's limit; the others' calls do nothing), and taking
-    turns stalled tracking 0.2 s a recording behind the refinement's windows. ``residuals``: where
-    given, the first pass's (90th percentile of the pixel errors, observations) is appended (the
-    lens check, ``lens``)."""
-    return _adjust_window(w, X, focal, min_points, residuals)
-
-
-def _adjust_window(w: Window, X: np.ndarray, focal: float, min_points: int, residuals: list | None = None):
+    count must not change meanwhile: OpenBLAS would then sum otherwise, and the poses would depend
+    on the threads' timing. ``VisualOnlyOdometry`` holds one BLAS thread from start to end for that
+    (threadpoolctl lets only one thread set OpenBLAS's limit, so a limit around each adjustment
+    would not hold in the other). ``residuals``: where given, the first pass's (90th percentile of
+    the pixel errors, observations) is appended (the lens check, ``lens``)."""
     cam, pt, obs = w.cam, w.pt, w.obs
     n = len(w.frames)
     sees = np.bincount(cam, minlength=n) >= min_points
@@ -284,23 +297,29 @@ def _adjust_window(w: Window, X: np.ndarray, focal: float, min_points: int, resi
     R = np.array([f.R for f in w.frames])
     C = np.array([f.C for f in w.frames])
     try:
-        R, C, X, err = bundle_adjust(R, C, X, cam, pt, obs, free, focal, huber_px=BA_HUBER_PX,
-                                     normals=w.normals, along=BA_EDGE_ALONG)
+        R, C, X, err = bundle_adjust(R, C, X, cam, pt, obs, free, focal, huber_px=tuning.ba_huber_px,
+                                     normals=w.normals, along=tuning.ba_edge_along)
         if residuals is not None and len(err):
             residuals.append((float(np.percentile(err, 90)), len(err)))
-        # Huber's linear tails still let a track that slides along an edge or switches to another
-        # corner pull every pose that sees it; a second pass without the observations that
-        # disagree with the adjusted poses (ORB-SLAM's local BA does the same) takes its pull away
-        keep = err < BA_GATE_PX
-        keep &= np.bincount(pt[keep], minlength=len(X))[pt] >= BA_MIN_VIEWS
-        free2 = free & (np.bincount(cam[keep], minlength=n) >= min_points)
-        if not keep.all() and free2.sum() >= 2:
-            R, C, X, _ = bundle_adjust(R, C, X, cam[keep], pt[keep], obs[keep], free2, focal,
-                                       huber_px=BA_HUBER_PX, along=BA_EDGE_ALONG,
-                                       normals=None if w.normals is None else w.normals[keep])
+        R, C, X = _second_pass(w, R, C, X, err, free, focal, min_points, tuning)
     except (ValueError, np.linalg.LinAlgError) as e:  # a degenerate problem: keep the poses
         log.debug("VO bundle adjustment at %.2f s failed: %s", w.frames[0].time, e)
         return None
     if not (np.isfinite(R).all() and np.isfinite(C).all() and np.isfinite(X).all()):
         return None
+    return R, C, X
+
+
+def _second_pass(w: Window, R, C, X, err, free, focal: float, min_points: int, tuning: VOTuning):
+    """Huber's linear tails still let a track that slides along an edge or switches to another
+    corner pull every pose that sees it; a second pass without the observations that disagree with
+    the adjusted poses (ORB-SLAM's local BA does the same) takes its pull away."""
+    cam, pt, obs = w.cam, w.pt, w.obs
+    keep = err < tuning.ba_gate_px
+    keep &= np.bincount(pt[keep], minlength=len(X))[pt] >= tuning.ba_min_views
+    free2 = free & (np.bincount(cam[keep], minlength=len(w.frames)) >= min_points)
+    if keep.all() or free2.sum() < 2:
+        return R, C, X
+    R, C, X, _ = bundle_adjust(R, C, X, cam[keep], pt[keep], obs[keep], free2, focal, huber_px=tuning.ba_huber_px,
+                               along=tuning.ba_edge_along, normals=None if w.normals is None else w.normals[keep])
     return R, C, X

@@ -13,11 +13,9 @@ import cv2
 import numpy as np
 
 from playful.ingest.vo import compiled as _compiled
+from playful.ingest.vo.options import VOTuning
 
-__all__ = ["RANSAC_ITERS", "bearing", "triangulate", "project", "translation_known_rotation",
-           "centre_known_rotation", "pnp"]
-
-RANSAC_ITERS = 64
+__all__ = ["bearing", "triangulate", "project", "translation_known_rotation", "centre_known_rotation", "pnp"]
 
 
 def bearing(xn: np.ndarray) -> np.ndarray:
@@ -50,16 +48,15 @@ def project(R_wc, C, X):
 
 def _draws(n: int, seed: int) -> np.random.Generator:
     """RANSAC's generator for ``n`` points: seeded by the count alone, so that a frame's estimate
-    does not depend on the frames before it; another ``seed`` gives other draws (seed 0: those
-    of earlier releases)."""
+    does not depend on the frames before it; another ``seed`` gives other draws."""
     return np.random.default_rng(n if seed == 0 else [seed, n])
 
 
 @functools.lru_cache(maxsize=4096)
 def _pairs(n: int, seed: int, count: int) -> np.ndarray:
     """``count`` index pairs of ``n`` points: the first draws of ``_draws(n, seed)`` (read-only).
-    Kept, since a generator costs 0.2-0.3 ms to make, more than the hypotheses it draws, and the
-    same counts come back frame after frame."""
+    Kept, since a generator costs more to make than the hypotheses it draws, and the same counts
+    come back frame after frame."""
     pairs = _draws(n, seed).integers(0, n, size=(count, 2))
     pairs.flags.writeable = False
     return pairs
@@ -89,13 +86,15 @@ def in_order(mask, order: np.ndarray | None):
     return mask if order is None or mask is None else mask[np.argsort(order)]
 
 
-def translation_known_rotation(x1, x2, R21, thr: float, seed: int = 0):
-    """Unit t21 with t . ((R21 x1) x x2) = 0 by 2-point RANSAC + least squares; sign by cheirality."""
+def translation_known_rotation(x1, x2, R21, thr: float, seed: int = 0,
+                               iterations: int = VOTuning.ransac_iterations):
+    """Unit t21 with t . ((R21 x1) x x2) = 0 by 2-point RANSAC (``iterations`` hypotheses) + least
+    squares; sign by cheirality."""
     a = np.cross(bearing(x1) @ R21.T, bearing(x2))
     n = len(a)
     if n < 2:
         return None, np.zeros(n, bool)
-    pairs = _pairs(n, seed, RANSAC_ITERS * 2)
+    pairs = _pairs(n, seed, iterations * 2)
     pairs = pairs[pairs[:, 0] != pairs[:, 1]]
     ts = np.cross(a[pairs[:, 0]], a[pairs[:, 1]])
     nt = np.linalg.norm(ts, axis=1)
@@ -122,8 +121,10 @@ def translation_known_rotation(x1, x2, R21, thr: float, seed: int = 0):
     return best, best_inl
 
 
-def centre_known_rotation(R_wc, X, x, thr: float, seed: int = 0, compiled: bool = False):
-    """Camera centre from landmarks with a known rotation: c x (Y - c) = 0, 2-point RANSAC.
+def centre_known_rotation(R_wc, X, x, thr: float, seed: int = 0, compiled: bool = False,
+                          iterations: int = VOTuning.ransac_iterations):
+    """Camera centre from landmarks with a known rotation: c x (Y - c) = 0, 2-point RANSAC
+    (``iterations`` hypotheses).
 
     Each point gives two linear equations in c; their 3x3 normal equations are formed
     once per point, so every hypothesis and every reweighted solve is a sum of them.
@@ -131,7 +132,7 @@ def centre_known_rotation(R_wc, X, x, thr: float, seed: int = 0, compiled: bool 
     """
     Y = X @ R_wc  # R_cw X
     n = len(Y)
-    pairs = np.sort(_pairs(n, seed, RANSAC_ITERS), axis=1)
+    pairs = np.sort(_pairs(n, seed, iterations), axis=1)
     pairs = pairs[pairs[:, 0] != pairs[:, 1]]
     if not len(pairs):
         return None, np.zeros(n, bool)

@@ -1,11 +1,10 @@
 """Feature tracks for the VO: KLT with a forward-backward check, corners replenished outside the mask.
 
 Each tracked point keeps an integer id for as long as it is followed, so the
-state machine (``odometry``) can match frames by id. The tracker also paces the
+state machine (``lifecycle``) can match frames by id. The tracker also paces the
 VO: :meth:`Tracker.wants` says whether a frame between two kept ones is worth
 tracking. Two set-ups, with and without IMU rotations, are chosen by
-:meth:`Tracker.for_vo`. Pixel constants are at a 240-pixel short side and scale
-with the tracking image.
+:meth:`Tracker.for_vo`. Its figures are ``VOTuning``'s tracking ones.
 """
 
 from __future__ import annotations
@@ -13,20 +12,10 @@ from __future__ import annotations
 import cv2
 import numpy as np
 
+from playful.ingest.vo.options import VOTuning
 from playful.ingest.vo.solvers import bearing
 
 __all__ = ["Tracker", "edge_normals"]
-
-FB_MAX_PX = 1.0   # forward-backward KLT error, pixels at tracking size
-REPLENISH = 0.5   # detect new corners when fewer than this fraction of max_features survive
-KLT_LEVELS = 3    # pyramid levels above the image
-FAST_THRESHOLD = 10   # FAST's starting intensity threshold (grey levels); it adapts within FAST_MIN..FAST_MAX
-FAST_MIN, FAST_MAX = 2, 40
-REDETECT_FRAMES = 4   # with IMU, frames between detections while no tracks are lost
-HARD_PX = 6.0         # KLT moved points this far from their predicted positions: track in between
-HARD_SURVIVAL = 0.6   # ... or fewer of the points of the last kept frame survived
-EDGE_RATIO = 0.1      # a point whose structure tensor's smaller eigenvalue is under this share of the
-                      # larger lies on an edge (in a plain room most Shi-Tomasi points do)
 
 
 class Tracker:
@@ -40,15 +29,16 @@ class Tracker:
 
     def __init__(self, camera, mask: tuple[float, float, float, float] | None, max_features: int,
                  window: int = 15, dense: bool = True, fast: bool = False, redetect_frames: int = 1,
-                 back_levels: int = KLT_LEVELS, edges: bool = False):
-        self.cam = camera
-        # FAST corners cost a tenth of Shi-Tomasi's (0.12 against 1.4 ms at 320x240)
-        self.fast = cv2.FastFeatureDetector_create(FAST_THRESHOLD, True) if fast else None
+                 back_levels: int | None = None, edges: bool = False, tuning: VOTuning = VOTuning()):
+        self.cam, self.tuning = camera, tuning
+        # FAST corners cost a tenth of Shi-Tomasi's
+        self.fast = cv2.FastFeatureDetector_create(tuning.fast_threshold, True) if fast else None
         self.max_features = max_features
-        self.window, self.dense, self.redetect_frames, self.back_levels = window, dense, redetect_frames, back_levels
+        self.window, self.dense, self.redetect_frames = window, dense, redetect_frames
+        self.back_levels = tuning.klt_levels if back_levels is None else back_levels  # the backward check's
         self.edges = edges
-        s = min(camera.width, camera.height) / 240.0
-        self.hard_px = HARD_PX * s
+        s = min(camera.width, camera.height) / tuning.reference_short_side
+        self.hard_px = tuning.hard_px * s
         self.min_dist = max(5, int(round(8 * s)))
         self.mask_img = self._mask_image(mask)
         self.prev_gray: np.ndarray | None = None
@@ -61,13 +51,15 @@ class Tracker:
         self.hard = True         # the last kept-to-kept interval was hard to follow
         self._residual = 0.0     # KLT's correction of the predicted motion this interval, px (median, summed)
         self._kept_ids = np.zeros(0, np.int64)  # points at the last kept frame
+        self.detections = 0      # times corners were searched for
 
     def wants(self, kept: bool) -> bool:
         """Whether to feed a frame (kept frames always; others when tracking is dense or was hard)."""
         return kept or self.dense or self.hard
 
     @classmethod
-    def for_vo(cls, camera, mask, imu: bool, max_features: int | None = None) -> "Tracker":
+    def for_vo(cls, camera, mask, imu: bool, max_features: int | None = None,
+               tuning: VOTuning = VOTuning()) -> "Tracker":
         """The tracker the VO uses.
 
         With IMU rotations predicting every point, KLT needs only a small window and a
@@ -81,8 +73,8 @@ class Tracker:
         """
         if imu:
             return cls(camera, mask, max_features or 120, window=11, dense=False, fast=True,
-                       redetect_frames=REDETECT_FRAMES, back_levels=1)
-        return cls(camera, mask, max_features or 200, window=15, dense=True, fast=False, edges=True)
+                       redetect_frames=tuning.redetect_frames, back_levels=1, tuning=tuning)
+        return cls(camera, mask, max_features or 200, window=15, dense=True, fast=False, edges=True, tuning=tuning)
 
     def _mask_image(self, mask) -> np.ndarray:
         m = np.full((self.cam.height, self.cam.width), 255, np.uint8)
@@ -94,20 +86,22 @@ class Tracker:
 
     def _detect(self, gray: np.ndarray, mask: np.ndarray, n: int) -> np.ndarray:
         """Up to ``n`` new corners where ``mask`` allows, at least ``min_dist`` apart, strongest first."""
+        self.detections += 1
+        t = self.tuning
         if self.fast is not None:
             # FAST's threshold is absolute: follow the view's contrast, lower when it gives too few corners
             # (a dim, plain room), higher when it gives far more than needed (cheaper, stronger ones)
             for _ in range(3):
                 new, found = self._detect_fast(gray, mask, n)
-                enough = len(self.pts) + len(new) >= REPLENISH * self.max_features
+                enough = len(self.pts) + len(new) >= t.replenish * self.max_features
                 th = self.fast.getThreshold()
-                if enough and found > 4 * n and th < FAST_MAX:
+                if enough and found > 4 * n and th < t.fast_max:
                     self.fast.setThreshold(th + 1)
                 if enough:
                     return new
-                if th <= FAST_MIN:
+                if th <= t.fast_min:
                     break
-                self.fast.setThreshold(max(FAST_MIN, th // 2))
+                self.fast.setThreshold(max(t.fast_min, th // 2))
             # a low-contrast view: Shi-Tomasi's threshold is relative to the strongest corner
         new = cv2.goodFeaturesToTrack(gray, n, 0.005, self.min_dist, mask=mask, blockSize=5)
         return np.zeros((0, 2), np.float32) if new is None else new.reshape(-1, 2).astype(np.float32)
@@ -155,55 +149,66 @@ class Tracker:
         """Follow the points into ``gray`` (``R21``: the rotation since the last frame, if known);
         with ``edges``, :attr:`normals` then holds their edge normals."""
         if self.prev_gray is not None and len(self.pts):
-            p0 = self.pts.reshape(-1, 1, 2)
-            guess = self._predict(R21).reshape(-1, 1, 2)
-            lk = dict(winSize=(self.window, self.window), maxLevel=KLT_LEVELS, flags=cv2.OPTFLOW_USE_INITIAL_FLOW,
-                      criteria=(cv2.TERM_CRITERIA_EPS | cv2.TERM_CRITERIA_COUNT, 20, 0.03))
-            p1, st, _ = cv2.calcOpticalFlowPyrLK(self.prev_gray, gray, p0, guess.copy(), **lk)
-            # the check starts at the answer it expects, so it needs no coarse pyramid levels
-            back = lk | {"maxLevel": self.back_levels}
-            p0r, st2, _ = cv2.calcOpticalFlowPyrLK(gray, self.prev_gray, p1, p0.copy(), **back)
-            fb = np.linalg.norm((p0r - p0).reshape(-1, 2), axis=1)
-            st = st.ravel() & st2.ravel() & (fb < FB_MAX_PX)
-            p1 = p1.reshape(-1, 2)
-            ok = (st.ravel() == 1) & self._in_mask(p1)
-            vel = p1 - self.pts
-            if ok.any():
-                self._residual += float(np.median(np.linalg.norm(p1[ok] - guess.reshape(-1, 2)[ok], axis=1)))
-            self.pts, self.ids, self.vel = p1[ok].astype(np.float32), self.ids[ok], vel[ok]
+            self._follow(gray, R21)
         else:
             self.pts, self.ids = np.zeros((0, 2), np.float32), np.zeros(0, np.int64)
             self.vel = np.zeros((0, 2))
         self._since_detect += 1
         # a plain view may hold fewer corners than wanted: then detecting again every frame finds the
         # same few; wait until tracks were lost or a few frames passed
-        if len(self.pts) < REPLENISH * self.max_features and (
+        if len(self.pts) < self.tuning.replenish * self.max_features and (
                 len(self.pts) < 0.9 * self._detected_to or self._since_detect >= self.redetect_frames):
-            self._since_detect = 0
-            mask = self.mask_img.copy()
-            for x, y in self.pts:
-                cv2.circle(mask, (int(x), int(y)), self.min_dist, 0, -1)
-            new = self._detect(gray, mask, self.max_features - len(self.pts))
-            if len(new):
-                self.pts = np.concatenate([self.pts, new])
-                v0 = np.median(self.vel, axis=0) if len(self.vel) else np.zeros(2)
-                self.vel = np.concatenate([self.vel, np.tile(v0, (len(new), 1))])
-                self.ids = np.concatenate([self.ids, np.arange(self.next_id, self.next_id + len(new))])
-                self.next_id += len(new)
-            self._detected_to = len(self.pts)
+            self._replenish(gray)
         self.prev_gray = gray
         if self.edges:
-            self.normals = edge_normals(gray, self.pts)
+            self.normals = edge_normals(gray, self.pts, ratio=self.tuning.edge_ratio)
         if kept:
             survived = np.isin(self._kept_ids, self.ids, assume_unique=True).mean() if len(self._kept_ids) else 0.0
-            self.hard = self._residual > self.hard_px or survived < HARD_SURVIVAL
+            self.hard = self._residual > self.hard_px or survived < self.tuning.hard_survival
             self._residual, self._kept_ids = 0.0, self.ids.copy()
         return self.ids.copy(), self.pts.copy()
 
+    def _follow(self, gray: np.ndarray, R21: np.ndarray | None) -> None:
+        """KLT from the last frame, started at the prediction, with a backward check; points that fail
+        it or move into the mask end."""
+        p0 = self.pts.reshape(-1, 1, 2)
+        guess = self._predict(R21).reshape(-1, 1, 2)
+        lk = dict(winSize=(self.window, self.window), maxLevel=self.tuning.klt_levels,
+                  flags=cv2.OPTFLOW_USE_INITIAL_FLOW,
+                  criteria=(cv2.TERM_CRITERIA_EPS | cv2.TERM_CRITERIA_COUNT, 20, 0.03))
+        p1, st, _ = cv2.calcOpticalFlowPyrLK(self.prev_gray, gray, p0, guess.copy(), **lk)
+        # the check starts at the answer it expects, so it needs no coarse pyramid levels
+        back = lk | {"maxLevel": self.back_levels}
+        p0r, st2, _ = cv2.calcOpticalFlowPyrLK(gray, self.prev_gray, p1, p0.copy(), **back)
+        fb = np.linalg.norm((p0r - p0).reshape(-1, 2), axis=1)
+        st = st.ravel() & st2.ravel() & (fb < self.tuning.fb_max_px)
+        p1 = p1.reshape(-1, 2)
+        ok = (st.ravel() == 1) & self._in_mask(p1)
+        vel = p1 - self.pts
+        if ok.any():
+            self._residual += float(np.median(np.linalg.norm(p1[ok] - guess.reshape(-1, 2)[ok], axis=1)))
+        self.pts, self.ids, self.vel = p1[ok].astype(np.float32), self.ids[ok], vel[ok]
 
-def edge_normals(gray: np.ndarray, pts: np.ndarray, block: int = 5) -> np.ndarray:
+    def _replenish(self, gray: np.ndarray) -> None:
+        """New corners away from the tracked ones, with new ids and the median velocity."""
+        self._since_detect = 0
+        mask = self.mask_img.copy()
+        for x, y in self.pts:
+            cv2.circle(mask, (int(x), int(y)), self.min_dist, 0, -1)
+        new = self._detect(gray, mask, self.max_features - len(self.pts))
+        if len(new):
+            self.pts = np.concatenate([self.pts, new])
+            v0 = np.median(self.vel, axis=0) if len(self.vel) else np.zeros(2)
+            self.vel = np.concatenate([self.vel, np.tile(v0, (len(new), 1))])
+            self.ids = np.concatenate([self.ids, np.arange(self.next_id, self.next_id + len(new))])
+            self.next_id += len(new)
+        self._detected_to = len(self.pts)
+
+
+def edge_normals(gray: np.ndarray, pts: np.ndarray, block: int = 5,
+                 ratio: float = VOTuning.edge_ratio) -> np.ndarray:
     """(n, 2) unit normal of the edge each point lies on, in pixels, where the structure tensor of
-    its ``block`` window has an eigenvalue ratio under ``EDGE_RATIO``; zero elsewhere.
+    its ``block`` window has an eigenvalue ratio under ``ratio``; zero elsewhere.
 
     KLT follows such a point across its edge only: along it the image does not change, so the
     point slides (the aperture problem) and only its distance across the edge is measured.
@@ -222,7 +227,7 @@ def edge_normals(gray: np.ndarray, pts: np.ndarray, block: int = 5) -> np.ndarra
     a, b, c = (gx * gx).sum((1, 2)), (gy * gy).sum((1, 2)), (gx * gy).sum((1, 2))
     half = (a + b) / 2
     disc = np.sqrt(np.maximum(half * half - (a * b - c * c), 0))
-    edge = ((half - disc) < EDGE_RATIO * (half + disc)) & (half + disc > 1e-6)
+    edge = ((half - disc) < ratio * (half + disc)) & (half + disc > 1e-6)
     theta = 0.5 * np.arctan2(2 * c, a - b)  # direction of the larger eigenvector: across the edge
     out[edge, 0], out[edge, 1] = np.cos(theta[edge]), np.sin(theta[edge])
     return out

@@ -178,6 +178,7 @@ def _edge_problem(rng, banded: bool):
     return (R0, C0, X + rng.normal(0, 0.02, X.shape), cam, pt, obs, free), normals
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("banded", [False, True])
 def test_the_compiled_kernels_adjust_as_the_numpy_path_does(banded):
     """numba's kernels do the numpy path's work per observation: on noisy problems with outliers and
@@ -212,7 +213,7 @@ def test_without_numba_the_numpy_path_adjusts_and_says_so_once(monkeypatch, capl
     compile and cache the kernels (a read-only install and home), the adjustment runs in numpy with
     a warning, once, and so does a VO's centre solver; asking for the kernels then raises."""
     from playful.ingest.calibration import approximate_camera
-    from playful.ingest.vo import VisualOdometry, VOOptions, compiled, kernels
+    from playful.ingest.vo import VisualOnlyOdometry, compiled, kernels
 
     rng = np.random.default_rng(5)
     problem, normals = _edge_problem(rng, banded=False)
@@ -229,7 +230,7 @@ def test_without_numba_the_numpy_path_adjusts_and_says_so_once(monkeypatch, capl
     with caplog.at_level(logging.WARNING, logger="playful.ingest.vo"):
         first = bundle_adjust(*problem, f=160.0, normals=normals)
         second = bundle_adjust(*problem, f=160.0, normals=normals)
-        vo = VisualOdometry(approximate_camera(320, 240), VOOptions(use_imu=False))
+        vo = VisualOnlyOdometry(approximate_camera(320, 240))
         vo.close()
     assert len(caplog.records) == 1 and caplog.records[0].getMessage().startswith(expected)
     assert vo.compiled_solvers is False

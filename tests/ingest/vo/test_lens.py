@@ -13,7 +13,7 @@ import pytest
 from playful.ingest import IngestConfig, ingest
 from playful.ingest import catalog as cat
 from playful.ingest.calibration import load_calibration
-from playful.ingest.vo import VisualOdometry, VOOptions, lens, odometry
+from playful.ingest.vo import VisualOnlyOdometry, VOTrack, lens, lifecycle
 from tests.ingest.helpers import play_video
 
 
@@ -36,36 +36,39 @@ def _ingest(tmp_path, video, calib=None, imu=True):
     summary = ingest(IngestConfig(videos=video.parent.parent, out=tmp_path / "cat", fps=5, size=64, poses="vo",
                                   calib=calib, workers=1, vo_imu=imu))
     (row,) = summary.rows
-    assert row["status"] == "ok" and row["pose_source"] == ("vo+imu" if imu else "vo")
-    quality = pq.read_table(cat.frames_path(tmp_path / "cat", row["id"])).column("pose_quality").to_pylist()
+    assert row.status == "ok" and row.pose_source == ("vo+imu" if imu else "vo")
+    quality = pq.read_table(cat.frames_path(tmp_path / "cat", row.id)).column("pose_quality").to_pylist()
     return row, [q for q in quality if q is not None]
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("imu", [True, False])
 def test_a_fisheye_calibration_on_a_pinhole_video_is_named(pinhole_room, tmp_path, caplog, imu):
     video, wrong, _, _ = pinhole_room
     row, quality = _ingest(tmp_path, video, calib=wrong, imu=imu)
-    (warning,) = row["warnings"]
+    (warning,) = row.warnings
     assert str(video) in warning and "epipolar error" in warning and "--calib" in warning, warning
     assert any(warning in r.getMessage() for r in caplog.records)
     assert quality and max(quality) <= lens.WRONG_QUALITY
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("imu", [True, False])
 def test_the_right_calibration_gives_no_warning(pinhole_room, tmp_path, imu):
     video, _, _, _ = pinhole_room
     row, quality = _ingest(tmp_path, video, imu=imu)
-    assert "warnings" not in row
+    assert not row.warnings
     assert max(quality) > lens.WRONG_QUALITY
 
 
-def _vo(cam, frames) -> odometry.VOTrack:
-    vo = VisualOdometry(cam, VOOptions(use_imu=False))
+def _vo(cam, frames) -> VOTrack:
+    vo = VisualOnlyOdometry(cam)
     for gray, t in frames:
         vo.add(gray, t)
     return vo.finish()
 
 
+@pytest.mark.slow
 def test_without_imu_the_bundle_adjustment_tells_the_wrong_lens(pinhole_room):
     _, _, cam, frames = pinhole_room
     right, wrong = _vo(cam, frames).lens, _vo(lens.other_model(cam), frames).lens
@@ -73,11 +76,12 @@ def test_without_imu_the_bundle_adjustment_tells_the_wrong_lens(pinhole_room):
     assert wrong.bundle_px > lens.BUNDLE_PX > right.bundle_px
 
 
+@pytest.mark.slow
 def test_the_check_changes_no_pose(pinhole_room, monkeypatch):
     _, _, cam, frames = pinhole_room
     checked = _vo(cam, frames)
     monkeypatch.setattr(lens.LensSampler, "offer", lambda self, ids, pts, R_imu: None)
-    monkeypatch.setattr(odometry, "lens_fit", lambda *args: None)
+    monkeypatch.setattr(lifecycle, "lens_fit", lambda *args: None)
     plain = _vo(cam, frames)
     assert plain.lens is None and checked.lens is not None
     np.testing.assert_array_equal(checked.T_wc, plain.T_wc)

@@ -6,12 +6,13 @@ import shutil
 
 import numpy as np
 import pyarrow.parquet as pq
+import pytest
 
 from playful.geometry import matrix_to_rotvec, rotvec_to_matrix
 from playful.ingest import IngestConfig, ingest
 from playful.ingest import catalog as cat
 from playful.ingest.frame_telemetry import recording_telemetry
-from playful.ingest.vo import imu_rotation_source
+from playful.ingest.imu_rotation import imu_rotation_source
 
 
 def test_karma_is_labelled_with_gyro_rotations(gopro_dir, tmp_path):
@@ -20,10 +21,10 @@ def test_karma_is_labelled_with_gyro_rotations(gopro_dir, tmp_path):
     shutil.copy(gopro_dir / "karma.mp4", video)
     summary = ingest(IngestConfig(videos=video.parent, out=tmp_path / "cat", fps=5, size=64, workers=1))  # auto
     (row,) = summary.rows
-    assert row["status"] == "ok" and row["pose_source"] == "vo+imu"
-    assert (row["frames_kept"], row["poses_valid"]) == (61, 61)
-    assert "warnings" not in row  # the approximate GoPro Wide lens fits: no lens warning
-    frames = pq.read_table(cat.frames_path(tmp_path / "cat", row["id"])).to_pydict()
+    assert row.status == "ok" and row.pose_source == "vo+imu"
+    assert (row.frames_kept, row.poses_valid) == (61, 61)
+    assert not row.warnings  # the approximate GoPro Wide lens fits: no lens warning
+    frames = pq.read_table(cat.frames_path(tmp_path / "cat", row.id)).to_pydict()
     assert sum(frames["action_valid"]) >= 58
     # each step turns by what GYRO integrates to between the two kept frames (no CORI in this file;
     # the last payload's samples are sparse, and where GYRO has a gap VO goes without it)
@@ -46,7 +47,7 @@ def _flow_residual(path, lags):
     import cv2
 
     from playful.ingest.calibration import camera_for
-    from playful.ingest.vo import image_orientation
+    from playful.ingest.imu_rotation import image_orientation
     from playful.ingest.vo.solvers import bearing
 
     joined = recording_telemetry([path], [0.0])
@@ -82,6 +83,7 @@ def _flow_residual(path, lags):
     return np.array(out)
 
 
+@pytest.mark.slow
 def test_imu_rotations_are_in_time_with_the_video(gopro_dir):
     lags = np.arange(-0.15, 0.151, 0.03)
     # the MAX file times its IMU by STMP: in sync, the method's check

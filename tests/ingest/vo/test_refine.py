@@ -1,13 +1,14 @@
-"""refine_segments on constructed frames: noisy views of a known scene, perturbed poses, tracks that jump."""
+"""The bundle adjustments on constructed frames: noisy views of a known scene, perturbed poses, tracks that
+jump; the refinement's windows as tracking freezes frames, and tracking's own local adjustment."""
 
 import dataclasses
 
 import numpy as np
 
 from playful.geometry import matrix_to_rotvec
-from playful.ingest.vo import refine
+from playful.ingest.vo import VOTuning, refine
 from playful.ingest.vo.bundle import rotvec_to_matrix
-from playful.ingest.vo.odometry import _Frame
+from playful.ingest.vo.frames import Frame
 from playful.ingest.vo.solvers import project
 
 FOCAL = 160.0
@@ -43,8 +44,8 @@ def scene(jumps: float, seed: int, n: int = 30, visible: int = 40, life: int = 1
         off = rng.random(len(seen)) < jumps
         d = rng.normal(0, 1, (off.sum(), 2))
         xn[off] += d / np.linalg.norm(d, axis=1, keepdims=True) * rng.uniform(2, 6, (off.sum(), 1)) / FOCAL
-        frames.append(_Frame(0.1 * i, seen.astype(np.int64), xn, None, valid=True, segment=0,
-                             normals=normal[seen] if edges else None))
+        frames.append(Frame(0.1 * i, seen.astype(np.int64), xn, None, valid=True, segment=0,
+                            normals=normal[seen] if edges else None))
     return frames, R, C, X
 
 
@@ -54,7 +55,7 @@ def step_rotation_errors(frames, R) -> np.ndarray:
     return np.degrees(np.linalg.norm(matrix_to_rotvec(np.array(d)), axis=1))
 
 
-def refined(jumps: float, seed: int, normals: bool = True, **kinds):
+def refined(jumps: float, seed: int, normals: bool = True, tuning: VOTuning = VOTuning(), **kinds):
     """(step rotation errors after refine_segments, before): poses perturbed by about 0.4 deg and
     2 cm (the first view, the map's gauge, stays), points by 5 cm; ``normals`` False: the frames do
     not know the edge normals."""
@@ -68,7 +69,7 @@ def refined(jumps: float, seed: int, normals: bool = True, **kinds):
         f.C = C[i] + (rng.normal(0, 0.02, 3) if i else 0)
     points = {(1, j): X[j] + rng.normal(0, 0.05, 3) for j in range(len(X))}
     before = step_rotation_errors(frames, R)
-    refine.refine_segments(frames, points, {1: frames[0]}, FOCAL, min_points=12)
+    refine.refine_segments(frames, points, {1: frames[0]}, FOCAL, min_points=12, tuning=tuning)
     return step_rotation_errors(frames, R), before
 
 
@@ -80,7 +81,7 @@ def test_bundle_adjustment_brings_the_step_rotations_back():
 
 def test_second_pass_without_the_observations_that_jumped(monkeypatch):
     """A fifth of the observations are 2-6 px off. Huber alone still lets them pull the poses;
-    the second pass without those more than BA_GATE_PX off leaves the steps closer to the truth.
+    the second pass without those more than ``ba_gate_px`` off leaves the steps closer to the truth.
     Against the same two passes over every observation (so the gain is not just more iterations)."""
     gated = [refined(0.2, seed)[0] for seed in range(4)]
     adjust = refine.bundle_adjust
@@ -89,10 +90,8 @@ def test_second_pass_without_the_observations_that_jumped(monkeypatch):
         R, C, X, _ = adjust(*args, **kw)
         return adjust(R, C, X, *args[3:], **kw)
 
-    monkeypatch.setattr(refine, "BA_GATE_PX", np.inf)
     monkeypatch.setattr(refine, "bundle_adjust", twice)
-    both = [refined(0.2, seed)[0] for seed in range(4)]
-    # measured: medians 0.14-0.27 deg against 0.22-0.29, largest 0.42-0.50 against 0.54-1.28
+    both = [refined(0.2, seed, tuning=VOTuning(ba_gate_px=np.inf))[0] for seed in range(4)]
     assert all(g.max() < h.max() for g, h in zip(gated, both))
     assert np.mean([np.median(g) for g in gated]) < 0.85 * np.mean([np.median(h) for h in both])
 
@@ -105,8 +104,6 @@ def test_tracks_that_slide_along_their_edges_count_across_them_only():
     clean = [refined(0.0, seed)[0] for seed in range(3)]
     known = [refined(0.0, seed, edges=0.5)[0] for seed in range(3)]
     blind = [refined(0.0, seed, normals=False, edges=0.5)[0] for seed in range(3)]
-    # measured, deg: median 0.13-0.14 (corners), 0.16-0.19 (edges, normals known), 0.45-0.52 (taken
-    # as corners); largest 0.26-0.35, 0.41-0.47, 0.69-0.87
     assert np.mean([np.median(k) for k in known]) < 1.5 * np.mean([np.median(c) for c in clean])
     assert all(np.median(b) > 1.5 * np.median(k) for k, b in zip(known, blind))
     assert np.mean([b.max() for b in blind]) > 1.4 * np.mean([k.max() for k in known])
@@ -120,12 +117,10 @@ def test_no_second_pass_when_every_observation_agrees(monkeypatch):
         calls.append(len(args[5]))
         return adjust(*args, **kw)
 
-    monkeypatch.setattr(refine, "BA_GATE_PX", 1e9)
     monkeypatch.setattr(refine, "bundle_adjust", counted)
-    refined(0.2, seed=0)
+    refined(0.2, seed=0, tuning=VOTuning(ba_gate_px=1e9))
     assert len(calls) == 1
     calls.clear()
-    monkeypatch.setattr(refine, "BA_GATE_PX", 1.5)
     refined(0.2, seed=0)
     assert len(calls) == 2 and calls[1] < 0.9 * calls[0]  # the second pass sees fewer observations
 
@@ -215,3 +210,46 @@ def test_window_membership_is_isin_on_sorted_ids():
         ids = rng.integers(0, 300, rng.integers(0, 40))
         known = np.unique(rng.integers(0, 300, rng.integers(0, 60)))
         np.testing.assert_array_equal(refine._member(ids, known), np.isin(ids, known))
+
+
+def test_the_local_adjustment_brings_the_latest_poses_back_and_holds_the_oldest():
+    """Tracking's local adjustment of a map's latest valid frames (at most ``local_ba_frames``, the first
+    ``local_ba_held`` held): the free poses come back from an error, in place (an anchor holds its
+    keyframe's pose arrays, and sees the adjusted pose), with the landmarks they see; the held frames,
+    and the frames before the window, stay to the bit."""
+    tuning = VOTuning()
+    frames, R, C, X = scene(jumps=0.0, seed=3, n=30)
+    rng = np.random.default_rng(7)
+    for i, f in enumerate(frames):
+        f.index = i
+        if i >= 15:  # tracking went off after the held frames (10-14): about 0.4 deg and 2 cm
+            f.R = R[i] @ rotvec_to_matrix(rng.normal(0, 0.004, (1, 3)))[0]
+            f.C = C[i] + rng.normal(0, 0.02, 3)
+        else:
+            f.R, f.C = R[i].copy(), C[i].copy()
+    landmarks = {j: X[j] + rng.normal(0, 0.03, 3) for j in range(len(X))}
+    before = [(f.R.copy(), f.C.copy()) for f in frames]
+    arrays = [(f.R, f.C) for f in frames]
+    adjusted = refine.adjust_latest(frames, landmarks, 1, FOCAL, 12, tuning)
+    window = frames[-tuning.local_ba_frames:]
+    held = tuning.local_ba_held
+    assert adjusted is not None and window[0].index == 10
+    for f, (R0, C0), (R_, C_) in zip(frames, before, arrays):
+        assert f.R is R_ and f.C is C_  # in place
+        if f.index < window[held].index:  # before the window, or held
+            np.testing.assert_array_equal(f.R, R0)
+            np.testing.assert_array_equal(f.C, C0)
+    free = window[held - 1:]
+    errors = step_rotation_errors(free, R[free[0].index:])
+    drifted = step_rotation_errors([dataclasses.replace(f, R=R0) for f, (R0, _) in zip(frames, before)][free[0].index:],
+                                   R[free[0].index:])
+    assert np.median(errors) < 0.4 * np.median(drifted) and errors.max() < 0.5 * drifted.max()
+    moved = {t for t, x in adjusted if not np.array_equal(x, landmarks[t])}
+    assert len(moved) > 60  # the points the window sees three times
+
+
+def test_too_short_a_run_is_not_adjusted():
+    frames, R, C, X = scene(jumps=0.0, seed=3, n=7)
+    for i, f in enumerate(frames):
+        f.R, f.C = R[i].copy(), C[i].copy()
+    assert refine.adjust_latest(frames, {j: X[j] for j in range(len(X))}, 1, FOCAL, 12) is None

@@ -99,7 +99,7 @@ def test_draw_order_keeps_seed_zero_and_puts_masks_back():
 
 def test_kept_draws_are_a_new_generators_and_cannot_be_changed():
     """The RANSAC pairs and orders are kept per (count, seed): the same draws as a generator made
-    afresh (so the poses of earlier releases stay), and read-only, so no caller changes them."""
+    afresh (keeping them changes no pose), and read-only, so no caller changes them."""
     for n, seed in ((40, 0), (40, 2), (7, 0)):
         np.testing.assert_array_equal(_pairs(n, seed, 128), _draws(n, seed).integers(0, n, size=(128, 2)))
     np.testing.assert_array_equal(draw_order(40, 2), _draws(40, 2).permutation(40))

@@ -8,9 +8,9 @@ import pytest
 
 from playful.geometry import rotvec_to_matrix
 from playful.ingest.calibration import approximate_camera
-from playful.ingest.vo import tracker as tracker_module
+from playful.ingest.vo import VOTuning
 from playful.ingest.vo.solvers import bearing
-from playful.ingest.vo.tracker import Tracker
+from playful.ingest.vo.tracker import Tracker, edge_normals
 
 W, H = 320, 240
 
@@ -122,18 +122,16 @@ def test_frames_between_kept_ones_are_wanted_only_after_a_hard_interval(cam):
     assert Tracker(cam, None, 200, dense=True).wants(False)
 
 
-def test_a_plain_view_is_not_searched_for_corners_every_frame(cam, monkeypatch):
+def test_a_plain_view_is_not_searched_for_corners_every_frame(cam):
     img = np.full((H, W), 120, np.uint8)
     for x, y in np.random.default_rng(5).uniform([20, 20], [W - 20, H - 20], (25, 2)):
         cv2.circle(img, (int(x), int(y)), 3, 255, -1)  # 25 blobs: far fewer corners than wanted
-    tr = Tracker(cam, None, 200, fast=True, redetect_frames=tracker_module.REDETECT_FRAMES)
-    calls = []
-    detect = tr._detect
-    monkeypatch.setattr(tr, "_detect", lambda *a: calls.append(1) or detect(*a))
+    tuning = VOTuning()
+    tr = Tracker(cam, None, 200, fast=True, redetect_frames=tuning.redetect_frames)
     for _ in range(9):
         tr.track(img)
-    assert 0 < len(tr.pts) < tracker_module.REPLENISH * 200
-    assert len(calls) == 1 + 8 // tracker_module.REDETECT_FRAMES
+    assert 0 < len(tr.pts) < tuning.replenish * 200
+    assert tr.detections == 1 + 8 // tuning.redetect_frames
 
 
 def edge_scene(angle_deg: float) -> tuple[np.ndarray, np.ndarray]:
@@ -156,7 +154,7 @@ def test_edge_normals_lie_across_straight_edges_only(angle):
     on_edge = np.array([160.0, 120.0]) + np.outer([-60, -30, 30, 60], along)
     corners = np.array([[230.0, 170.0], [280.0, 210.0]])
     clutter = np.array([[30.0, 30.0], [50.0, 40.0], [70.0, 55.0]])
-    normals = tracker_module.edge_normals(img, np.concatenate([on_edge, corners, clutter]))
+    normals = edge_normals(img, np.concatenate([on_edge, corners, clutter]))
     cos = np.abs(normals[:4] @ n)  # the sign of a normal carries no meaning
     assert np.all(cos > np.cos(np.radians(1.0))), np.degrees(np.arccos(np.minimum(cos, 1)))
     assert not np.any(normals[4:]), normals[4:]
@@ -167,7 +165,7 @@ def test_the_tracker_without_imu_gives_its_points_edge_normals(cam):
     plain = Tracker.for_vo(cam, None, imu=False)
     ids, pts = plain.track(img)
     assert plain.normals.shape == (len(ids), 2)
-    np.testing.assert_array_equal(plain.normals, tracker_module.edge_normals(img, pts))
+    np.testing.assert_array_equal(plain.normals, edge_normals(img, pts))
     with_imu = Tracker.for_vo(cam, None, imu=True)
     ids, _ = with_imu.track(img)
     assert len(ids) and with_imu.normals.shape == (0, 2)  # with IMU they are not needed: not computed

@@ -1,4 +1,4 @@
-"""The VO feeder (playful.ingest.vo.feeder): its thread gives the inline result, passes errors on, never lingers."""
+"""The VO feeder (playful.ingest.vo_feeder): its thread gives the inline result, passes errors on, never lingers."""
 
 from __future__ import annotations
 
@@ -12,7 +12,7 @@ from threadpoolctl import threadpool_info
 
 from playful.ingest import IngestConfig, ingest
 from playful.ingest import catalog as cat
-from playful.ingest.vo.feeder import QUEUE_OBSERVATIONS, VOFeeder
+from playful.ingest.vo_feeder import QUEUE_OBSERVATIONS, VOFeeder
 from tests.ingest.helpers import play_video
 
 
@@ -31,8 +31,8 @@ def ingest_poses(video, out, monkeypatch, threaded: bool, imu: bool) -> dict:
     monkeypatch.setattr(VOFeeder, "__init__", lambda self, *a, **k: init(self, *a, **(k | {"threaded": threaded})))
     summary = ingest(IngestConfig(videos=video, out=out, fps=5, size=64, poses="vo", workers=1, vo_imu=imu))
     (row,) = summary.rows
-    assert row["status"] == "ok", row["error"]
-    return pq.read_table(cat.frames_path(out, row["id"]), columns=["pose", "pose_valid", "pose_quality"]).to_pydict()
+    assert row.status == "ok", row.error
+    return pq.read_table(cat.frames_path(out, row.id), columns=["pose", "pose_valid", "pose_quality"]).to_pydict()
 
 
 @pytest.mark.parametrize("imu", [True, False])
@@ -44,6 +44,7 @@ def test_threaded_feeding_gives_exactly_the_inline_poses(video, tmp_path, monkey
     assert not vo_threads()
 
 
+@pytest.mark.slow
 def test_a_10_bit_video_is_fed_the_same_way(tmp_path, monkeypatch):
     """Frames without an 8-bit Y plane are converted before they are queued; the poses do not change."""
     from tests.ingest.test_decode import write_video
@@ -56,7 +57,7 @@ def test_a_10_bit_video_is_fed_the_same_way(tmp_path, monkeypatch):
 
 
 class _FailingVO:
-    """Stands in for VisualOdometry: takes two frames, then fails like a bad frame would, in its
+    """Stands in for an odometry: takes two frames, then fails like a bad frame would, in its
     tracking (``observe``) or in its state machine (``add_observation``)."""
 
     class tracker:
@@ -110,10 +111,11 @@ def test_a_recording_that_fails_mid_decode_leaves_no_vo_thread(video, tmp_path, 
     summary = ingest(IngestConfig(videos=video, out=tmp_path / "c", fps=5, size=64, poses="vo", workers=1,
                                   vo_imu=imu))
     (row,) = summary.rows
-    assert row["status"] == "error" and "decoder fell over" in row["error"]
+    assert row.status == "error" and "decoder fell over" in row.error
     assert not vo_threads()
 
 
+@pytest.mark.slow
 def test_the_lens_approximation_follows_whether_the_video_is_a_gopros(tmp_path, gopro_dir, monkeypatch):
     import shutil
 
@@ -122,12 +124,13 @@ def test_the_lens_approximation_follows_whether_the_video_is_a_gopros(tmp_path, 
 
     cams = []
     init = VOFeeder.__init__
-    monkeypatch.setattr(VOFeeder, "__init__", lambda self, vo, *a, **k: (cams.append(vo.cam), init(self, vo, *a, **k))[1])
+    monkeypatch.setattr(VOFeeder, "__init__",
+                        lambda self, vo, *a, **k: (cams.append(vo.cam), init(self, vo, *a, **k))[1])
     (tmp_path / "v").mkdir()
     write_video(tmp_path / "v" / "phone.mp4", 10, 160, 90)  # no gpmd track, no calibration
     shutil.copy(gopro_dir / "karma.mp4", tmp_path / "v")
     summary = ingest(IngestConfig(videos=tmp_path / "v", out=tmp_path / "c", fps=5, size=64, poses="vo", workers=1))
-    assert all(r["status"] == "ok" for r in summary.rows)
+    assert all(r.status == "ok" for r in summary.rows)
     phone, karma = sorted(cams, key=lambda c: c.width)
     assert (phone.model, karma.model) == ("pinhole", "fisheye")
     assert phone.focal == pytest.approx(OTHER_FOCAL_PER_DIAGONAL * np.hypot(160, 90))
@@ -157,6 +160,7 @@ def test_the_tracking_rate_follows_whether_vo_has_imu_rotations(gopro_dir, tmp_p
     assert (feeder.track_fps, feeder.label) == (rate, label)
 
 
+@pytest.mark.slow
 def test_a_bundle_adjustment_that_fails_is_the_recordings_error_and_leaves_no_thread(tmp_path_factory, tmp_path,
                                                                                       monkeypatch):
     """12 s: the first window is adjusted while the recording decodes, and fails there."""
@@ -170,7 +174,7 @@ def test_a_bundle_adjustment_that_fails_is_the_recordings_error_and_leaves_no_th
     summary = ingest(IngestConfig(videos=video, out=tmp_path / "c", fps=5, size=64, poses="vo", workers=1,
                                   vo_imu=False))
     (row,) = summary.rows
-    assert row["status"] == "error" and "bundle adjustment fell over" in row["error"] and str(video) in row["error"]
+    assert row.status == "error" and "bundle adjustment fell over" in row.error and str(video) in row.error
     assert not (tmp_path / "c" / "frames").exists() or not list((tmp_path / "c" / "frames").iterdir())
     assert not vo_threads()
     assert {d["num_threads"] for d in threadpool_info() if d["user_api"] == "blas"} == blas  # given back

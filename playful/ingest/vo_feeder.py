@@ -2,7 +2,7 @@
 
 The decoder hands every offered frame (``decode.kept_frames``'s ``tracker`` hook)
 to :class:`VOFeeder`, which queues it. A tracking thread converts the frames the
-tracker wants to grey and tracks them (``VisualOdometry.observe``); a second
+tracker wants to grey and tracks them (the odometry's ``observe``); a second
 thread runs the state machine on what it tracked (``add_observation``), in order,
 so the result is the same as running the odometry inline. OpenCV and the decoder
 release the GIL for their heavy work, so tracking overlaps decoding, JPEG encoding
@@ -11,8 +11,8 @@ slower of its two halves, not by their sum. The queues are short: a VO slower th
 the decoder holds the decoder back instead of piling frames up. Both the decoder
 and the tracking thread only read a decoded frame's planes. A frame that needs
 swscale (10-bit and other formats without an 8-bit Y plane) is converted before it
-is queued: older PyAV releases kept one swscale context per frame, which the two
-threads would then share.
+is queued: PyAV may keep one swscale context per frame, which the two threads would
+then share.
 """
 
 from __future__ import annotations
@@ -29,9 +29,11 @@ from playful.ingest.config import IngestConfig
 from playful.ingest.decode import VideoInfo, output_size, quarter_turns
 from playful.ingest.discover import Recording
 from playful.ingest.poses import FramePoses
-from playful.ingest.vo.imu import image_orientation, imu_rotation_source
+from playful.ingest.vo.frames import Observation
+from playful.ingest.imu_rotation import image_orientation, imu_rotation_source
 from playful.ingest.vo.lens import lens_warning
-from playful.ingest.vo.odometry import Observation, VisualOdometry, VOOptions
+from playful.ingest.vo.odometry import make_odometry
+from playful.ingest.vo.options import VOOptions
 
 log = logging.getLogger("playful.ingest")
 
@@ -39,10 +41,9 @@ __all__ = ["VOFeeder"]
 
 QUEUE_FRAMES = 4        # decoded frames waiting for the tracking thread
 QUEUE_OBSERVATIONS = 4  # tracked frames waiting for the state machine's
-# default tracking rates (--vo-fps). Without IMU, 10 rather than 15 on 30 fps video: on seven synthetic
-# 30 fps sets (benchmarks/vo_noise.py --video-fps 30, six draws) 89 bad play steps against 115 (of
-# about 1040), push 26 against 47, and their ingest 25 % faster; only 10 fps sets were measured before.
-# With IMU, frames between kept ones are tracked only where following points is hard, up to 15 a second
+# default tracking rates (--vo-fps). Without IMU every offered frame is tracked, and 10 a second on 30 fps
+# video gives fewer bad steps than 15, and a faster ingest (benchmarks/vo_noise.py --video-fps 30). With
+# IMU, frames between kept ones are tracked only where following points is hard, up to 15 a second
 VO_FPS_IMU, VO_FPS_NO_IMU = 15.0, 10.0
 
 
@@ -89,7 +90,7 @@ class VOFeeder:
         elif rot is not None and turns == 2:
             flip, base = np.diag([-1.0, -1.0, 1.0]), rot
             rot = lambda t: None if (R := base(t)) is None else flip @ R @ flip  # noqa: E731
-        vo = VisualOdometry(camera, VOOptions(mask=config.mask, track_size=config.vo_size), rot)
+        vo = make_odometry(camera, VOOptions(mask=config.mask, track_size=config.vo_size), rot)
         fps = config.vo_fps or (VO_FPS_IMU if rot is not None else VO_FPS_NO_IMU)
         track_fps = fps if fps < info.fps * 0.999 else None
         return cls(vo, (w, h), track_fps, "vo+imu" if rot is not None else "vo", name=str(rec.paths[0]))

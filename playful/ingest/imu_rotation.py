@@ -1,4 +1,5 @@
-"""IMU rotations for VO: CORI (or integrated GYRO), and the stabilised image's orientation CORI x IORI."""
+"""IMU rotations for VO from the joined gpmd telemetry: CORI (else integrated GYRO), or CORI x IORI for
+stabilised video (the orientation of the image)."""
 
 from __future__ import annotations
 
@@ -6,7 +7,10 @@ from collections.abc import Callable
 
 import numpy as np
 
-from playful.geometry import matrix_to_quat, quat_slerp, quat_to_matrix, rotvec_to_matrix
+from playful.geometry import (matrix_to_quat, quat_conjugate, quat_multiply, quat_normalize, quat_slerp, quat_to_matrix,
+                              rotvec_to_matrix, wxyz_to_xyzw)
+from playful.gopro.telemetry import read_telemetry
+from playful.ingest.frame_telemetry import IMU_EDGE_S, Stream, sample, sample_period
 
 __all__ = ["image_orientation", "imu_rotation_source"]
 
@@ -21,10 +25,6 @@ def image_orientation(paths, chapter_offsets, joined):
     (whose deltas are 1.7°): the image is stabilised. IORI is read like CORI
     (``w, x, y, z``, vector part in OpenCV camera axes).
     """
-    from playful.geometry import quat_conjugate, quat_multiply, quat_normalize, wxyz_to_xyzw
-    from playful.ingest.frame_telemetry import Stream, sample
-    from playful.gopro.telemetry import read_telemetry
-
     if joined is None or joined.orientation is None or len(joined.orientation.times) < 2:
         return None
     times, values = [], []
@@ -62,8 +62,6 @@ def imu_rotation_source(joined, image=None) -> Callable[[float], np.ndarray | No
     ``R(t + dt) = R(t) @ exp([w dt]x)`` with w the body rate in camera axes, from
     ``frame_telemetry.IMU_EDGE_S`` before the first sample to as long after the last.
     """
-    from playful.ingest.frame_telemetry import IMU_EDGE_S, Stream, sample, sample_period
-
     if joined is None:
         return None
     stream = image if image is not None else joined.orientation
