@@ -18,8 +18,8 @@ decode-only, >= 1.2x with skipping on B-frame video; memory flat in length, < 1.
 Then the whole ``play ingest`` of each file (Parquet included) against decode-only,
 and with ``--poses vo`` against without (target: VO adds at most 50 %; these test
 videos have no gpmd track, so it is vision-only VO; ``benchmarks/vo.py`` times
-the IMU-aided mode on synthetic and real GoPro files), its peak memory for the short and the long file, and two recordings with one
-worker against two.
+the IMU-aided mode on synthetic and real GoPro files), its peak memory for the short
+and the long file, and two recordings with one worker against two.
 """
 
 from __future__ import annotations
@@ -165,7 +165,7 @@ def peak_rss_mb(path: Path, skip_nonref: bool = True) -> float:
             "    print(next(l.split()[1] for l in open('/proc/self/status') if l.startswith('VmHWM')))\n"
             "except OSError:\n"
             "    print(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss)")
-    out = subprocess.run([sys.executable, "-c", code], check=True, capture_output=True, text=True)
+    out = subprocess.run([sys.executable, "-c", code], check=True, capture_output=True, text=True, timeout=3600)
     return int(out.stdout.split()[-1]) / 1024  # KiB
 
 
@@ -184,7 +184,7 @@ def ingest_run(files: list[Path], *, workers: int, fps: float = 5, size: int = 2
                                       decode_threads=decode_threads, poses=poses))
         seconds = time.perf_counter() - start
     assert not summary.failed, summary.failed
-    return seconds, summary.frames, ",".join(sorted({str(r.get("pose_source")) for r in summary.rows}))
+    return seconds, summary.frames, ",".join(sorted({str(r.pose_source) for r in summary.rows}))
 
 
 def ingest_peak_rss_mb(path: Path) -> float:
@@ -195,7 +195,7 @@ def ingest_peak_rss_mb(path: Path) -> float:
             f"os.link({str(path)!r}, d / 'v' / {path.name!r})\n"
             "ingest(IngestConfig(videos=d / 'v', out=d / 'c', workers=1))\n"
             "print(next(l.split()[1] for l in open('/proc/self/status') if l.startswith('VmHWM')))")
-    out = subprocess.run([sys.executable, "-c", code], check=True, capture_output=True, text=True)
+    out = subprocess.run([sys.executable, "-c", code], check=True, capture_output=True, text=True, timeout=3600)
     return int(out.stdout.split()[-1]) / 1024
 
 

@@ -70,14 +70,30 @@ def synthesize(bench: BenchmarkConfig, videos: Path, on_stage: Callable[[str], N
                           seed=bench.seed * 1000 + seed_offset, first_number=first, overwrite=True))
 
 
+def _older_format(catalog: Path) -> bool:
+    """A catalog this experiment made with an older playful, which ingest refuses to write into."""
+    from playful.ingest.catalog import CATALOG_JSON, FORMAT_VERSION
+
+    try:
+        return json.loads((catalog / CATALOG_JSON).read_text()).get("format_version") != FORMAT_VERSION
+    except (OSError, ValueError, AttributeError):
+        return False
+
+
 def _ingest(videos: Path, catalog: Path, task: str, bench: BenchmarkConfig) -> None:
     from playful.ingest import IngestConfig, ingest
 
-    summary = ingest(IngestConfig(videos=videos, out=catalog, fps=bench.fps, size=bench.size, task=task))
+    # The experiment owns its catalogs, so one of an older format is rebuilt rather than refused;
+    # the runs are named by their configuration, not the catalog's bytes, and are kept.
+    rebuild = _older_format(catalog)
+    if rebuild:
+        log.warning("%s: made by an older playful; re-ingesting it in the current format", catalog)
+    summary = ingest(IngestConfig(videos=videos, out=catalog, fps=bench.fps, size=bench.size, task=task,
+                                  overwrite=rebuild))
     for row in summary.failed:
-        log.warning("%s: %s", row.get("source", row.get("id")), row.get("error"))
+        log.warning("%s: %s", row.id, row.error)
     if summary.failed and not summary.ok and not summary.skipped:
-        raise RuntimeError(f"ingest of {videos} failed: {summary.failed[0].get('error')}")
+        raise RuntimeError(f"ingest of {videos} failed: {summary.failed[0].error}")
 
 
 def _shard(catalog: Path, out: Path, task: str, *, test_envs: tuple[str, ...], val: float,

@@ -42,15 +42,20 @@ class CellScore:
         return asdict(self)
 
 
-def _cached_eval(run: Path, shards: Path, split: str) -> dict:
+def _cached_eval(run: Path, shards: Path, split: str):
+    """The run's EvalResult on ``split``: its ``eval-<split>.json`` when newer than the policy and of these shards."""
     from playful.train import EvalConfig, evaluate
+    from playful.train.evaluation import EvalResult
 
     cached = run / f"eval-{split}.json"
     if cached.exists() and cached.stat().st_mtime >= (run / POLICY).stat().st_mtime:
         saved = json.loads(cached.read_text())
         if Path(saved.get("shards", "")) == shards:
-            return saved
-    return evaluate(EvalConfig(run=run, shards=shards, split=split)).to_json_dict()
+            try:
+                return EvalResult.from_json_dict(saved)
+            except ValueError as err:
+                raise ValueError(f"{cached}: {err}") from err
+    return evaluate(EvalConfig(run=run, shards=shards, split=split))
 
 
 def _last_val(run: Path) -> float | None:
@@ -71,9 +76,8 @@ def score_cell(cell, plan: Plan, outcomes: dict, shards: dict[str, Path]) -> Cel
         train = _cached_eval(run, shards[ARMS[cell.arm].task_set(cell.task)], "train")
     except (ValueError, OSError) as err:
         return CellScore(**base, status="failed", reason=f"evaluation: {err}")
-    recordings = {r["recording"]: {"mse": r["mse"], "samples": r["samples"], "env": r["env"]}
-                  for r in test["recordings"]}
-    return CellScore(**base, status="ok", test_mse=test["mse"], train_mse=train["mse"], val_mse=_last_val(run),
+    recordings = {r.recording: {"mse": r.mse, "samples": r.samples, "env": r.env} for r in test.recordings}
+    return CellScore(**base, status="ok", test_mse=test.mse, train_mse=train.mse, val_mse=_last_val(run),
                      recordings=recordings)
 
 

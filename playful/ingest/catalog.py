@@ -15,6 +15,11 @@ absent; a re-run then yields exactly what an uninterrupted run yields.
 Every file is written under a temporary name, ``<name>.partial-<pid>`` of the
 process writing it, and renamed; a run removes only the temporary files of
 processes that are gone.
+
+A recording's row is a ``RecordingRow`` in memory; it becomes a dict only at the
+edges, in ``state/<id>.json`` and ``recordings.parquet``. Readers accept every
+version in ``READ_VERSIONS``: a version 1 frames file may lack the columns of
+``OPTIONAL_IN_V1``, which read as null (``with_v1_defaults``).
 """
 
 from __future__ import annotations
@@ -24,19 +29,21 @@ import logging
 import os
 import re
 import time
-from collections.abc import Iterable
+from collections.abc import Iterable, Mapping
+from dataclasses import MISSING, dataclass, fields
 from pathlib import Path
 
 import pyarrow as pa
 import pyarrow.parquet as pq
 
-from playful.atomic import PARTIAL, partial
+from playful.atomic import PARTIAL, partial, write_json_atomic
 from playful.ingest.lock import process_alive
 
 log = logging.getLogger(__name__)
 
 FORMAT = "playful-catalog"
-FORMAT_VERSION = 1
+FORMAT_VERSION = 2
+READ_VERSIONS = (1, 2)  # 2 is 1 with OPTIONAL_IN_V1 in every frames file
 CATALOG_JSON = "catalog.json"
 RECORDINGS_FILE = "recordings.parquet"
 FRAMES_DIR = "frames"
@@ -74,6 +81,10 @@ FRAME_SCHEMA = pa.schema([
     pa.field("pose_segment", pa.int32()),     # VO map segment of the pose; poses of two are not comparable
 ], metadata={b"format": FORMAT.encode(), b"format_version": str(FORMAT_VERSION).encode()})
 
+# Frame columns that version 1 files written before them lack. Null is what they mean there: not from VO,
+# or from VO before segments, where the first frame after a re-initialisation has pose_valid false instead.
+OPTIONAL_IN_V1 = ("pose_quality", "pose_segment")
+
 RECORDING_SCHEMA = pa.schema([
     pa.field("id", pa.string(), nullable=False),
     pa.field("name", pa.string(), nullable=False),
@@ -102,6 +113,72 @@ RECORDING_SCHEMA = pa.schema([
 ], metadata={b"format": FORMAT.encode(), b"format_version": str(FORMAT_VERSION).encode()})
 
 
+@dataclass(frozen=True)
+class RecordingRow:
+    """One recording: a row of recordings.parquet (RECORDING_SCHEMA, same names) and its ``state/<id>.json``.
+
+    Fields a recording did not get to (a file that failed early) are None. ``warnings``
+    lives in ``state/`` only: why to doubt an ok recording (e.g. its poses).
+    """
+
+    id: str
+    name: str  # the first chapter's stem, e.g. GX010001
+    source_files: tuple[str, ...]
+    env: str
+    task: str
+    status: str  # "ok" or "error"
+    settings: str  # JSON of the settings that made the row, with their fingerprint
+    software_version: str
+    error: str | None = None  # names the file; None when ok
+    duration: float | None = None  # s, all chapters
+    fps: float | None = None  # the source's average frame rate
+    width: int | None = None  # source, displayed (after rotation)
+    height: int | None = None
+    codec: str | None = None
+    bit_depth: int | None = None
+    rotation: int | None = None  # degrees applied to the pixels
+    camera_model: str | None = None
+    telemetry: bool | None = None
+    pose_source: str | None = None  # "sidecar:tum", "vo", "vo+imu", "none", ...
+    action_norm: str | None = None
+    action_scale: float | None = None  # the divisor of run-max, else 1
+    frames_kept: int | None = None
+    frames_lost: int | None = None  # frames that failed to decode
+    poses_valid: int | None = None
+    warnings: tuple[str, ...] = ()
+
+    @property
+    def ok(self) -> bool:
+        return self.status == "ok"
+
+    def to_dict(self) -> dict:
+        """The ``state/<id>.json`` object: every column, plus ``warnings`` when there are some.
+
+        ``recordings.parquet`` takes the same dicts; its schema keeps only the columns."""
+        d = {f.name: getattr(self, f.name) for f in RECORDING_SCHEMA}
+        d["source_files"] = list(self.source_files)
+        if self.warnings:
+            d["warnings"] = list(self.warnings)
+        return d
+
+    @classmethod
+    def from_dict(cls, d: Mapping) -> RecordingRow:
+        """From a ``state/<id>.json`` object or a recordings.parquet row; absent columns are None."""
+        if not isinstance(d, Mapping):
+            raise ValueError(f"a recording row must be an object, got {type(d).__name__}")
+        missing = [f.name for f in _ROW_REQUIRED if d.get(f.name) is None]
+        if missing:
+            raise ValueError(f"a recording row needs {', '.join(missing)}")
+        values = {f.name: d[f.name] for f in fields(cls) if f.name in d}
+        values["source_files"] = tuple(d["source_files"])
+        values["warnings"] = tuple(d.get("warnings") or ())
+        return cls(**values)
+
+
+_ROW_REQUIRED = [f for f in fields(RecordingRow) if f.default is MISSING and f.default_factory is MISSING]
+REQUIRED_COLUMNS = (*(f.name for f in _ROW_REQUIRED), "frames_kept")  # what readers of recordings.parquet rely on
+
+
 def frames_path(catalog: Path, recording_id: str) -> Path:
     return Path(catalog) / FRAMES_DIR / f"{recording_id}.parquet"
 
@@ -122,29 +199,93 @@ def write_frames(path: Path, batches: Iterable[pa.RecordBatch]) -> int:
     return rows
 
 
-def write_recordings(catalog: Path, rows: list[dict]) -> None:
+def write_recordings(catalog: Path, rows: Iterable[RecordingRow]) -> None:
     """Rebuild recordings.parquet from rows (sorted by env, name, id for a stable order)."""
-    rows = sorted(rows, key=lambda r: (r["env"], r["name"], r["id"]))
-    table = pa.Table.from_pylist(rows, schema=RECORDING_SCHEMA)
+    rows = sorted(rows, key=lambda r: (r.env, r.name, r.id))
+    table = pa.Table.from_pylist([r.to_dict() for r in rows], schema=RECORDING_SCHEMA)
     path = Path(catalog) / RECORDINGS_FILE
     tmp = partial(path)
     pq.write_table(table, tmp, compression="zstd")
     os.replace(tmp, path)
 
 
-def read_state_rows(catalog: Path) -> list[dict]:
+def write_state(catalog: Path, row: RecordingRow) -> None:
+    """``state/<id>.json``: written last, it marks the recording complete."""
+    write_json_atomic(state_path(catalog, row.id), row.to_dict())
+
+
+def read_state(path: Path) -> RecordingRow:
+    """One ``state/<id>.json``; ValueError naming the file when it is unreadable or not a row."""
+    try:
+        return RecordingRow.from_dict(json.loads(Path(path).read_text()))
+    except (OSError, ValueError, TypeError) as err:
+        raise ValueError(f"{path}: {err}") from err
+
+
+def read_state_rows(catalog: Path) -> list[RecordingRow]:
     folder = Path(catalog) / STATE_DIR
     if not folder.is_dir():
         return []
-    return [json.loads(p.read_text()) for p in sorted(folder.glob("*.json"))]
+    return [read_state(p) for p in sorted(folder.glob("*.json"))]
 
 
-def read_recordings(catalog: Path) -> pa.Table:
-    return pq.read_table(Path(catalog) / RECORDINGS_FILE)
+def read_catalog_json(catalog: Path) -> dict | None:
+    """catalog.json, checked: ValueError naming it when unreadable, foreign or of a version not in READ_VERSIONS.
+    None for a folder without one."""
+    path = Path(catalog) / CATALOG_JSON
+    if not path.is_file():
+        return None
+    try:
+        meta = json.loads(path.read_text())
+    except (OSError, ValueError) as err:
+        raise ValueError(f"{path} is unreadable: {err}") from err
+    if not isinstance(meta, dict) or meta.get("format") != FORMAT or meta.get("format_version") not in READ_VERSIONS:
+        found = (meta.get("format"), meta.get("format_version")) if isinstance(meta, dict) else (None, None)
+        raise ValueError(f"{path}: format {found[0]!r} version {found[1]!r}; this playful reads {FORMAT!r} "
+                         f"versions {', '.join(map(str, READ_VERSIONS))}")
+    return meta
+
+
+def read_recordings(catalog: Path) -> list[RecordingRow]:
+    """recordings.parquet rows; ValueError naming the file when it is missing, unreadable or foreign."""
+    read_catalog_json(catalog)
+    path = Path(catalog) / RECORDINGS_FILE
+    if not path.is_file():
+        raise ValueError(f"{path} not found: --catalog must be a folder written by `play ingest`")
+    try:
+        table = pq.read_table(path)
+    except (OSError, pa.ArrowException) as err:
+        raise ValueError(f"{path} is unreadable: {err}") from err
+    missing = set(REQUIRED_COLUMNS) - set(table.column_names)
+    if missing:
+        raise ValueError(f"{path} lacks columns {sorted(missing)}")
+    try:
+        return [RecordingRow.from_dict(r) for r in table.to_pylist()]
+    except ValueError as err:
+        raise ValueError(f"{path}: {err}") from err
+
+
+def with_v1_defaults(table: pa.Table, columns: Iterable[str]) -> pa.Table:
+    """``table`` with each of ``columns`` in OPTIONAL_IN_V1 that it lacks appended, all null."""
+    for name in columns:
+        if name in OPTIONAL_IN_V1 and name not in table.column_names:
+            field = FRAME_SCHEMA.field(name)
+            table = table.append_column(field, pa.nulls(table.num_rows, field.type))
+    return table
+
+
+def readable_columns(names: Iterable[str], columns: Iterable[str]) -> list[str]:
+    """The ``columns`` to ask a frames file with column ``names`` for; ``with_v1_defaults`` adds the rest."""
+    have = set(names)
+    return [c for c in columns if c in have or c not in OPTIONAL_IN_V1]
 
 
 def read_frames(catalog: Path, recording_id: str, columns: list[str] | None = None) -> pa.Table:
-    return pq.read_table(frames_path(catalog, recording_id), columns=columns)
+    """A recording's frames (every FRAME_SCHEMA column when ``columns`` is None), v1 files included."""
+    path = frames_path(catalog, recording_id)
+    columns = FRAME_SCHEMA.names if columns is None else columns
+    table = pq.read_table(path, columns=readable_columns(pq.read_schema(path).names, columns))
+    return with_v1_defaults(table, columns).select(columns)
 
 
 def partial_owner(path: Path) -> int | None:

@@ -13,14 +13,14 @@ from __future__ import annotations
 import json
 import logging
 from collections.abc import Callable, Iterator
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 import numpy as np
 import pyarrow as pa
 
 from playful import __version__
-from playful.atomic import partial, write_json_atomic
+from playful.atomic import partial
 from playful.geometry import pose_to_tq
 from playful.ingest import catalog as cat
 from playful.ingest.actions import Actions, compute_actions
@@ -30,7 +30,7 @@ from playful.ingest.discover import Recording
 from playful.ingest.frame_telemetry import FrameTelemetry, frame_features, recording_telemetry
 from playful.ingest.gripper import gripper_at
 from playful.ingest.poses import FramePoses, SidecarPoses, VOPoses, no_poses, poses_for
-from playful.ingest.vo.feeder import VOFeeder
+from playful.ingest.vo_feeder import VOFeeder
 
 log = logging.getLogger(__name__)
 Progress = Callable[[int], None]  # called with the number of frames just kept
@@ -66,30 +66,31 @@ class Spool:
         return [blob[a - base:b - base] for a, b in zip(self.offsets[start:stop], self.offsets[start + 1:stop + 1])]
 
 
-def base_row(rec: Recording, config: IngestConfig) -> dict:
+def base_row(rec: Recording, config: IngestConfig) -> cat.RecordingRow:
+    """The row of a recording that got no further than its discovery: status error, no error yet."""
     settings = config.recording_settings(rec.env, rec.task)
-    return {"id": rec.id, "name": rec.name, "source_files": [str(p) for p in rec.paths], "env": rec.env,
-            "task": rec.task, "status": "error", "error": None, "settings": json_settings(settings),
-            "software_version": __version__, "action_norm": config.action_norm}
+    return cat.RecordingRow(id=rec.id, name=rec.name, source_files=tuple(str(p) for p in rec.paths), env=rec.env,
+                            task=rec.task, status="error", settings=json_settings(settings),
+                            software_version=__version__, action_norm=config.action_norm)
 
 
 def json_settings(settings: dict) -> str:
     return json.dumps(settings | {"fingerprint": settings_fingerprint(settings)}, sort_keys=True)
 
 
-def ingest_recording(rec: Recording, config: IngestConfig, progress: Progress | None = None) -> dict:
+def ingest_recording(rec: Recording, config: IngestConfig, progress: Progress | None = None) -> cat.RecordingRow:
     """Write ``frames/<id>.parquet`` and ``state/<id>.json``; return the recording's row."""
     row = base_row(rec, config)
     spool = Spool(partial(cat.frames_path(config.out, rec.id).with_suffix(".jpegs")))
     feeder = None
     try:
         info = probe(rec.paths)
-        row.update(info_columns(info))
+        row = replace(row, **info_columns(info))
         poses_source = poses_for(config.poses, rec.paths)  # validates a sidecar before decoding
         joined = recording_telemetry(rec.paths, info.chapter_offsets) if info.has_gpmd else None
         feeder = VOFeeder.create(rec, info, config, joined) if isinstance(poses_source, VOPoses) else None
         stats = decode_to_spool(rec, info, config, spool, progress, feeder)
-        row.update(frames_lost=stats.lost)
+        row = replace(row, frames_lost=stats.lost)
         if not len(spool):
             raise ValueError(f"{rec.paths[0]}: no frame could be decoded ({'; '.join(stats.errors[:3])})")
         times = np.asarray(spool.time)
@@ -97,7 +98,7 @@ def ingest_recording(rec: Recording, config: IngestConfig, progress: Progress | 
             poses = feeder.poses(times)
             if poses.warning is not None:  # the recording stays; its summary row says why to doubt it
                 log.warning("%s", poses.warning)
-                row.update(warnings=[poses.warning])
+                row = replace(row, warnings=(poses.warning,))
         elif poses_source is not None:
             poses = poses_source.at(times=times, source_indices=np.asarray(spool.source_index))
         else:
@@ -109,19 +110,20 @@ def ingest_recording(rec: Recording, config: IngestConfig, progress: Progress | 
         tele = frame_features(joined, times) if joined is not None else None
         gripper = gripper_at(rec.paths, times)
         write_table(config.out, rec.id, spool, poses, actions, tele, gripper)
-        row.update(status="ok", pose_source=poses.source, action_scale=float(actions.scale),
-                   frames_kept=len(spool), poses_valid=int(poses.valid.sum()), telemetry=tele is not None,
-                   camera_model=tele.camera_model if tele is not None else None)
+        row = replace(row, status="ok", pose_source=poses.source, action_scale=float(actions.scale),
+                      frames_kept=len(spool), poses_valid=int(poses.valid.sum()), telemetry=tele is not None,
+                      camera_model=tele.camera_model if tele is not None else None)
     except Exception as err:  # noqa: BLE001 - any failure of one recording becomes its error row
         log.debug("recording %s failed", rec.name, exc_info=True)
         message = str(err)
-        row.update(status="error", error=message if str(rec.paths[0]) in message else f"{rec.paths[0]}: {message}")
+        row = replace(row, status="error",
+                      error=message if str(rec.paths[0]) in message else f"{rec.paths[0]}: {message}")
         cat.frames_path(config.out, rec.id).unlink(missing_ok=True)
     finally:
         if feeder is not None:
             feeder.close()
         spool.path.unlink(missing_ok=True)
-    write_json_atomic(cat.state_path(config.out, rec.id), row)
+    cat.write_state(config.out, row)
     return row
 
 
@@ -169,7 +171,8 @@ def per_frame_columns(spool: Spool, poses: FramePoses, actions: Actions, tele: F
         "source_pts": np.asarray(spool.pts, np.int64), "width": np.asarray(spool.width, np.int32),
         "height": np.asarray(spool.height, np.int32),
         "pose": masked_rows(np.concatenate([t, q], axis=1), poses.valid), "pose_valid": poses.valid.astype(bool),
-        "action": masked_rows(actions.action, actions.valid), "raw_action": masked_rows(actions.raw_action, actions.valid),
+        "action": masked_rows(actions.action, actions.valid),
+        "raw_action": masked_rows(actions.raw_action, actions.valid),
         "rot_delta": masked_rows(actions.rot_delta, actions.valid), "action_valid": actions.valid.astype(bool),
         "gripper": None if gripper is None else [None if np.isnan(g) else float(g) for g in gripper],
         "pose_quality": None if poses.quality is None

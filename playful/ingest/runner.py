@@ -59,21 +59,21 @@ class IngestPlan:
 @dataclass(frozen=True)
 class IngestSummary:
     out: object
-    rows: tuple[dict, ...]  # this run's recordings (todo only)
+    rows: tuple[cat.RecordingRow, ...]  # this run's recordings (todo only)
     skipped: int
     seconds: float
 
     @property
     def ok(self) -> int:
-        return sum(r["status"] == "ok" for r in self.rows)
+        return sum(r.ok for r in self.rows)
 
     @property
-    def failed(self) -> tuple[dict, ...]:
-        return tuple(r for r in self.rows if r["status"] != "ok")
+    def failed(self) -> tuple[cat.RecordingRow, ...]:
+        return tuple(r for r in self.rows if not r.ok)
 
     @property
     def frames(self) -> int:
-        return sum(r.get("frames_kept") or 0 for r in self.rows)
+        return sum(r.frames_kept or 0 for r in self.rows)
 
 
 def find_recordings(config: IngestConfig) -> list[Recording]:
@@ -145,9 +145,7 @@ def prepare_catalog(config: IngestConfig) -> None:
             found = None  # rebuilt below, like a catalog made with other settings
         if found != wanted:
             if not config.overwrite:
-                diff = {k: found.get(k) for k in wanted if found.get(k) != wanted[k]}
-                raise ValueError(f"catalog {out} was made with other settings {diff}; "
-                                 "choose another --out or pass --overwrite to rebuild it")
+                raise ValueError(other_catalog_message(out, found, wanted))
             for name in (cat.FRAMES_DIR, cat.STATE_DIR):
                 shutil.rmtree(out / name, ignore_errors=True)
             (out / cat.RECORDINGS_FILE).unlink(missing_ok=True)
@@ -159,6 +157,19 @@ def prepare_catalog(config: IngestConfig) -> None:
     removed = cat.remove_partials(out)
     if removed:
         log.info("removed %d temporary files left by an interrupted run", removed)
+
+
+def other_catalog_message(out: Path, found: dict, wanted: dict) -> str:
+    """Why ``catalog.json`` ``found`` refuses this run, and the fix. Another format version is never
+    written into: its recordings would keep the older version's frames under the newer name."""
+    version = found.get("format_version")
+    if found.get("format") == cat.FORMAT and version != cat.FORMAT_VERSION:
+        readers = " (play shard and play inspect read it as it is)" if version in cat.READ_VERSIONS else ""
+        return (f"catalog {out} is format version {version!r}{readers}; this playful writes version "
+                f"{cat.FORMAT_VERSION}: pass --overwrite to re-ingest it as version {cat.FORMAT_VERSION}, "
+                "or choose another --out")
+    diff = {k: found.get(k) for k in wanted if found.get(k) != wanted[k]}
+    return f"catalog {out} was made with other settings {diff}; choose another --out or pass --overwrite to rebuild it"
 
 
 def prune_stale_errors(config: IngestConfig, recordings: Sequence[Recording]) -> int:
@@ -177,11 +188,11 @@ def prune_stale_errors(config: IngestConfig, recordings: Sequence[Recording]) ->
         if path.stem in ids:
             continue  # re-ingested or kept: its own state file
         try:
-            row = json.loads(path.read_text())
-            files = [Path(f) for f in row["source_files"]]
-        except (OSError, ValueError, KeyError, TypeError):
+            row = cat.read_state(path)
+            files = [Path(f) for f in row.source_files]
+        except (ValueError, TypeError):
             continue
-        if row.get("status") == "ok":
+        if row.ok:
             continue
         if any((f == root or root in f.parents) and (f in seen or not os.path.lexists(f)) for f in files):
             path.unlink(missing_ok=True)
@@ -194,18 +205,17 @@ def is_done(config: IngestConfig, rec: Recording) -> bool:
     moved or renamed file still counts as done: its row then learns the new paths."""
     if config.overwrite:
         return False
-    path = cat.state_path(config.out, rec.id)
     try:
-        row = json.loads(path.read_text())
-        settings = json.loads(row["settings"])
-    except (OSError, ValueError, KeyError):
+        row = cat.read_state(cat.state_path(config.out, rec.id))
+        settings = json.loads(row.settings)
+    except (ValueError, TypeError):
         return False
     wanted = settings_fingerprint(config.recording_settings(rec.env, rec.task))
-    done = (row.get("status") == "ok" and settings.get("fingerprint") == wanted
+    done = (row.ok and isinstance(settings, dict) and settings.get("fingerprint") == wanted
             and cat.frames_path(config.out, rec.id).exists())
-    paths = [str(p) for p in rec.paths]
-    if done and row.get("source_files") != paths:
-        write_json_atomic(path, row | {"source_files": paths, "name": rec.name})
+    paths = tuple(str(p) for p in rec.paths)
+    if done and row.source_files != paths:
+        cat.write_state(config.out, replace(row, source_files=paths, name=rec.name))
     return done
 
 
@@ -217,7 +227,7 @@ def estimate_frames(rec: Recording, config: IngestConfig) -> int:
 
 
 def run_plan(plan: IngestPlan, on_frames: Callable[[int], None] | None = None,
-             on_recording: Callable[[dict], None] | None = None) -> IngestSummary:
+             on_recording: Callable[[cat.RecordingRow], None] | None = None) -> IngestSummary:
     start = time.perf_counter()
     rows = []
     for row in _rows(plan, on_frames):
@@ -229,7 +239,7 @@ def run_plan(plan: IngestPlan, on_frames: Callable[[int], None] | None = None,
 
 
 def ingest(config: IngestConfig, on_frames: Callable[[int], None] | None = None,
-           on_recording: Callable[[dict], None] | None = None,
+           on_recording: Callable[[cat.RecordingRow], None] | None = None,
            on_wait: Callable[[int | None], None] | None = None) -> IngestSummary:
     """Find, lock, plan and run; ``on_frames(n)`` is told of kept frames, ``on_recording(row)`` of each
     finished recording, ``on_wait(pid)`` that another ingest holds the catalog. No videos: an empty
@@ -307,7 +317,7 @@ def _report(n: int) -> None:
     _progress_queue.put(n)
 
 
-def _work(rec: Recording, config: IngestConfig) -> dict:
+def _work(rec: Recording, config: IngestConfig) -> cat.RecordingRow:
     return ingest_recording(rec, config, _report)
 
 
@@ -345,8 +355,8 @@ def _after_crash(recs: list[Recording], config: IngestConfig):
                                      initargs=(ctx.Queue(), os.getpid())) as pool:
                 yield pool.submit(_work, rec, config).result()
         except BrokenProcessPool:
-            row = base_row(rec, config) | {"error": f"{rec.paths[0]}: the decoder crashed on this file"}
-            write_json_atomic(cat.state_path(config.out, rec.id), row)
+            row = replace(base_row(rec, config), error=f"{rec.paths[0]}: the decoder crashed on this file")
+            cat.write_state(config.out, row)
             yield row
 
 

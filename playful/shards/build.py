@@ -30,6 +30,7 @@ import pyarrow.parquet as pq
 
 from playful import __version__
 from playful.ingest import catalog as cat
+from playful.ingest.catalog import RecordingRow, read_recordings
 from playful.ingest.lock import catalog_lock, process_alive
 from playful.overwrite import Output, check_inputs, check_not_working_folder, check_replaceable, json_record
 
@@ -38,6 +39,7 @@ from .card import render_card
 from .config import ShardConfig
 from .manifest import (
     IndexWriter,
+    SplitSummary,
     Tally,
     build_manifest,
     describe_catalog,
@@ -50,8 +52,7 @@ from .writer import ShardInfo, write_shards
 log = logging.getLogger(__name__)
 
 FRAME_COLUMNS = ["recording_id", "frame_index", "time", "jpeg", "pose", "pose_valid", "action", "raw_action",
-                 "rot_delta", "action_valid", "gripper"]
-OPTIONAL_COLUMNS = ["pose_segment"]  # added to catalog version 1 later: null where a catalog lacks it
+                 "rot_delta", "action_valid", "gripper", "pose_segment"]
 PARTIAL = ".partial-"  # <out>.partial-<pid>: a set being built
 OLD = ".old-"          # <out>.old-<pid>: the previous set, for the moment of the swap
 
@@ -60,57 +61,35 @@ OLD = ".old-"          # <out>.old-<pid>: the previous set, for the moment of th
 class ShardSummary:
     out: Path
     shards: tuple[ShardInfo, ...]
-    splits: dict            # split -> shards, samples, context_samples, pairs, bytes, recordings, envs
+    splits: dict[str, SplitSummary]
     up_to_date: bool        # nothing was written: the set there already matched
     seconds: float
 
     @classmethod
     def from_manifest(cls, out: Path, manifest: dict, up_to_date: bool, seconds: float) -> ShardSummary:
         shards = tuple(ShardInfo(**s) for s in manifest["shards"])
-        return cls(Path(out), shards, manifest["splits"], up_to_date, seconds)
+        splits = {name: SplitSummary.from_dict(s) for name, s in manifest["splits"].items()}
+        return cls(Path(out), shards, splits, up_to_date, seconds)
 
 
-# --- the catalog, read and checked --------------------------------------------------------------
+# --- the catalog, read and checked (read_recordings: catalog.py) ------------------------------------
 
 
-def read_recordings(catalog: Path) -> list[dict]:
-    """recordings.parquet rows; ValueError naming the file when it is missing, unreadable or foreign."""
-    meta_path, path = Path(catalog) / cat.CATALOG_JSON, Path(catalog) / cat.RECORDINGS_FILE
-    if meta_path.is_file():
-        try:
-            meta = json.loads(meta_path.read_text())
-        except (OSError, ValueError) as err:
-            raise ValueError(f"{meta_path} is unreadable: {err}") from err
-        if meta.get("format") != cat.FORMAT or meta.get("format_version") != cat.FORMAT_VERSION:
-            raise ValueError(f"{meta_path}: format {meta.get('format')!r} version {meta.get('format_version')!r}; "
-                             f"this playful reads {cat.FORMAT!r} version {cat.FORMAT_VERSION}")
-    if not path.is_file():
-        raise ValueError(f"{path} not found: --catalog must be a folder written by `play ingest`")
-    try:
-        table = pq.read_table(path)
-    except (OSError, pa.ArrowException) as err:
-        raise ValueError(f"{path} is unreadable: {err}") from err
-    missing = {"id", "name", "env", "task", "status", "frames_kept", "settings"} - set(table.column_names)
-    if missing:
-        raise ValueError(f"{path} lacks columns {sorted(missing)}")
-    return table.to_pylist()
-
-
-def open_frames(catalog: Path, rec: dict) -> pq.ParquetFile:
+def open_frames(catalog: Path, rec: RecordingRow) -> pq.ParquetFile:
     """The recording's frames file, checked against its row; ValueError naming the file."""
-    path = cat.frames_path(catalog, rec["id"])
+    path = cat.frames_path(catalog, rec.id)
     if not path.is_file():
-        raise ValueError(f"{path} not found: the catalog lists recording {rec['name']} ({rec['id']})")
+        raise ValueError(f"{path} not found: the catalog lists recording {rec.name} ({rec.id})")
     try:
         pf = pq.ParquetFile(path)
     except (OSError, pa.ArrowException) as err:
         raise ValueError(f"{path} is unreadable: {err}") from err
-    missing = set(FRAME_COLUMNS) - set(pf.schema_arrow.names)
+    missing = set(FRAME_COLUMNS) - set(pf.schema_arrow.names) - set(cat.OPTIONAL_IN_V1)
     if missing:
         raise ValueError(f"{path} lacks columns {sorted(missing)}")
-    if pf.metadata.num_rows != rec["frames_kept"]:
+    if pf.metadata.num_rows != rec.frames_kept:
         raise ValueError(f"{path} has {pf.metadata.num_rows} frames; recordings.parquet says frames_kept "
-                         f"{rec['frames_kept']} for {rec['name']}")
+                         f"{rec.frames_kept} for {rec.name}")
     return pf
 
 
@@ -126,10 +105,10 @@ def _row_groups(pf: pq.ParquetFile, segments: list[fmt.Segment]) -> Iterator[tup
 
 def _read_group(pf: pq.ParquetFile, path: Path, group: int, first: int, rec_id: str) -> list[dict]:
     try:
-        have = set(pf.schema_arrow.names)
-        table = pf.read_row_group(group, columns=FRAME_COLUMNS + [c for c in OPTIONAL_COLUMNS if c in have])
+        table = pf.read_row_group(group, columns=cat.readable_columns(pf.schema_arrow.names, FRAME_COLUMNS))
     except (OSError, pa.ArrowException) as err:
         raise ValueError(f"{path}: row group {group} is unreadable: {err}") from err
+    table = cat.with_v1_defaults(table, FRAME_COLUMNS)
     index = table.column("frame_index").to_numpy()
     if not np.array_equal(index, np.arange(first, first + len(index))):
         raise ValueError(f"{path}: frame_index must run 0, 1, ... in row order; row group {group} "
@@ -144,23 +123,24 @@ def _gripper(value):
     return None if value is None else float(str(np.float32(value)))
 
 
-def _meta(rec: dict, seg: fmt.Segment, row: dict, offset: int) -> dict:
+def _meta(rec: RecordingRow, seg: fmt.Segment, row: dict, offset: int) -> dict:
     t = row["frame_index"]
-    partner = fmt.sample_key(rec["id"], t + offset) if t + offset < seg.stop else None
-    return {"key": fmt.sample_key(rec["id"], t), "recording": rec["id"], "recording_name": rec["name"],
-            "env": rec["env"], "task": rec["task"], "split": seg.split, "frame_index": t, "time": row["time"],
-            "pose": row["pose"], "pose_valid": row["pose_valid"], "pose_segment": row.get("pose_segment"),
+    partner = fmt.sample_key(rec.id, t + offset) if t + offset < seg.stop else None
+    return {"key": fmt.sample_key(rec.id, t), "recording": rec.id, "recording_name": rec.name,
+            "env": rec.env, "task": rec.task, "split": seg.split, "frame_index": t, "time": row["time"],
+            "pose": row["pose"], "pose_valid": row["pose_valid"], "pose_segment": row["pose_segment"],
             "action": row["action"], "raw_action": row["raw_action"], "rot_delta": row["rot_delta"],
             "action_valid": row["action_valid"],
             "gripper": _gripper(row["gripper"]), "partner": partner, "offset": offset, "is_context": False}
 
 
-def recording_samples(catalog: Path, rec: dict, segments: list[fmt.Segment], offset: int) -> Iterator[dict]:
+def recording_samples(catalog: Path, rec: RecordingRow, segments: list[fmt.Segment],
+                      offset: int) -> Iterator[dict]:
     """Stage source: the selected frames of one recording as writer samples, in frame order."""
-    pf, path = open_frames(catalog, rec), cat.frames_path(catalog, rec["id"])
+    pf, path = open_frames(catalog, rec), cat.frames_path(catalog, rec.id)
     starts = [s.start for s in segments]  # sorted, non-overlapping
     for group, first in _row_groups(pf, segments):
-        for row in _read_group(pf, path, group, first, rec["id"]):
+        for row in _read_group(pf, path, group, first, rec.id):
             k = bisect_right(starts, row["frame_index"]) - 1
             seg = segments[k] if k >= 0 and row["frame_index"] < segments[k].stop else None
             if seg is not None:
@@ -168,7 +148,7 @@ def recording_samples(catalog: Path, rec: dict, segments: list[fmt.Segment], off
                 yield {"__key__": meta["key"], "jpg": row["jpeg"], "meta": meta}
 
 
-def catalog_samples(catalog: Path, segments: list[fmt.Segment], recordings: dict[str, dict],
+def catalog_samples(catalog: Path, segments: list[fmt.Segment], recordings: dict[str, RecordingRow],
                     offset: int) -> Iterator[dict]:
     """Stage source: every selected frame, in segment order (split, recording, start)."""
     for rec_id, segs in groupby(segments, key=lambda s: s.recording):
@@ -278,7 +258,7 @@ def _install(tmp: Path, out: Path) -> None:
 # --- the whole command -------------------------------------------------------------------------
 
 
-def write_shard_set(config: ShardConfig, folder: Path, rows: list[dict], catalog: dict, *,
+def write_shard_set(config: ShardConfig, folder: Path, rows: list[RecordingRow], catalog: dict, *,
                     shard_size: int | None = None, on_shard: Callable[[ShardInfo], None] | None = None) -> dict:
     """Write a complete set into an existing empty ``folder`` (not atomic: ``shard`` wraps it).
 
@@ -288,7 +268,7 @@ def write_shard_set(config: ShardConfig, folder: Path, rows: list[dict], catalog
     folder = Path(folder)
     segments = select_segments(rows, config)
     check_pairs(segments, rows, config)
-    recordings = {r["id"]: r for r in rows}
+    recordings = {r.id: r for r in rows}
     for rec_id in dict.fromkeys(s.recording for s in segments):
         open_frames(config.catalog, recordings[rec_id])  # every frames file checked before any tar
     tally, index = Tally(), IndexWriter(folder / fmt.INDEX_FILE)
@@ -307,12 +287,12 @@ def write_shard_set(config: ShardConfig, folder: Path, rows: list[dict], catalog
     return manifest
 
 
-def check_pairs(segments: list[fmt.Segment], rows: list[dict], config: ShardConfig) -> None:
+def check_pairs(segments: list[fmt.Segment], rows: list[RecordingRow], config: ShardConfig) -> None:
     """ValueError when ``config.offset`` leaves no (t, t + offset) pair in any selected segment."""
     if any(len(s) > config.offset for s in segments):
         return
     picked = {s.recording for s in segments}
-    longest = max((int(r["frames_kept"]) for r in rows if r["id"] in picked), default=0)
+    longest = max((int(r.frames_kept) for r in rows if r.id in picked), default=0)
     span = max((len(s) for s in segments), default=0)
     pieces = f" and the longest selected segment {span} (--segment-frames {config.segment_frames})" \
         if span < longest else ""

@@ -15,7 +15,6 @@ import pyarrow.parquet as pq
 
 from playful.ingest import catalog as cat
 from playful.shards import format as fmt
-from playful.shards.build import read_recordings
 
 
 def inspect_path(path: Path) -> dict:
@@ -41,27 +40,27 @@ def action_stats(vectors: list) -> dict:
 
 
 def inspect_catalog(path: Path) -> dict:
-    rows = read_recordings(path)  # checked: a damaged catalog gets a message naming the file
-    ok = [r for r in rows if r["status"] == "ok"]
+    rows = cat.read_recordings(path)  # checked: a damaged catalog gets a message naming the file
+    ok = [r for r in rows if r.ok]
     by_env: dict[str, dict] = defaultdict(lambda: {"recordings": 0, "frames": 0})
     for r in ok:
-        by_env[r["env"]]["recordings"] += 1
-        by_env[r["env"]]["frames"] += r["frames_kept"]
+        by_env[r.env]["recordings"] += 1
+        by_env[r.env]["frames"] += r.frames_kept
     actions, raw = [], []
     for r in ok:
-        t = pq.read_table(cat.frames_path(path, r["id"]), columns=["action", "raw_action"])
+        t = cat.read_frames(path, r.id, columns=["action", "raw_action"])
         actions += t.column("action").to_pylist()
         raw += t.column("raw_action").to_pylist()
-    meta = json.loads((path / cat.CATALOG_JSON).read_text()) if (path / cat.CATALOG_JSON).exists() else {}
+    meta = cat.read_catalog_json(path) or {}
     return {
         "kind": "catalog", "path": str(path), "format_version": meta.get("format_version"),
         "settings": {k: v for k, v in meta.items() if k not in ("format", "format_version")},
-        "recordings": len(rows), "ok": len(ok), "errors": [{"name": r["name"], "error": r["error"]}
-                                                          for r in rows if r["status"] != "ok"],
-        "frames": sum(r["frames_kept"] for r in ok), "duration_s": round(sum(r["duration"] or 0 for r in ok), 3),
-        "tasks": dict(Counter(r["task"] for r in ok)), "envs": dict(sorted(by_env.items())),
-        "pose_sources": dict(Counter(r["pose_source"] for r in ok)),
-        "with_telemetry": sum(bool(r["telemetry"]) for r in ok), "bytes": folder_bytes(path),
+        "recordings": len(rows), "ok": len(ok), "errors": [{"name": r.name, "error": r.error}
+                                                          for r in rows if not r.ok],
+        "frames": sum(r.frames_kept for r in ok), "duration_s": round(sum(r.duration or 0 for r in ok), 3),
+        "tasks": dict(Counter(r.task for r in ok)), "envs": dict(sorted(by_env.items())),
+        "pose_sources": dict(Counter(r.pose_source for r in ok)),
+        "with_telemetry": sum(bool(r.telemetry) for r in ok), "bytes": folder_bytes(path),
         "action": action_stats(actions), "raw_action": action_stats(raw),
     }
 

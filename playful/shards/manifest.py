@@ -16,8 +16,8 @@ from __future__ import annotations
 import hashlib
 import json
 from collections import Counter
-from collections.abc import Iterable
-from dataclasses import dataclass, field
+from collections.abc import Iterable, Mapping
+from dataclasses import asdict, dataclass, field, fields
 from pathlib import Path
 
 import numpy as np
@@ -44,19 +44,19 @@ def _catalog_json(catalog: Path) -> dict | None:
     return json.loads(path.read_text()) if path.is_file() else None
 
 
-def catalog_fingerprint(catalog: Path, rows: Iterable[dict]) -> str:
+def catalog_fingerprint(catalog: Path, rows: Iterable[cat.RecordingRow]) -> str:
     """sha256 over catalog.json, the recordings' ids, settings, frame counts and frames-file sizes."""
     recs = []
-    for r in sorted(rows, key=lambda r: r["id"]):
-        path = cat.frames_path(catalog, r["id"])
+    for r in sorted(rows, key=lambda r: r.id):
+        path = cat.frames_path(catalog, r.id)
         size = path.stat().st_size if path.is_file() else None
-        recs.append({k: r.get(k) for k in ("id", "status", "task", "env", "frames_kept", "settings")}
+        recs.append({k: getattr(r, k) for k in ("id", "status", "task", "env", "frames_kept", "settings")}
                     | {"frames_bytes": size})
     payload = canonical_json({"catalog": _catalog_json(catalog), "recordings": recs})
     return hashlib.sha256(payload.encode()).hexdigest()
 
 
-def describe_catalog(catalog: Path, rows: list[dict]) -> dict:
+def describe_catalog(catalog: Path, rows: list[cat.RecordingRow]) -> dict:
     """The manifest's ``catalog`` entry: path as given, fingerprint, catalog-wide settings."""
     meta = _catalog_json(catalog) or {}
     settings = {k: v for k, v in meta.items() if k not in ("format", "format_version")}
@@ -119,6 +119,26 @@ def bc_actions(metas: list[dict]) -> list:
             and m["action"] is not None and all(np.isfinite(m["action"]))]
 
 
+@dataclass(frozen=True)
+class SplitSummary:
+    """One split of a shard set: an entry of the manifest's ``splits``."""
+
+    shards: int
+    samples: int  # anchors: every sample but the context copies
+    context_samples: int  # copies of the next shard's first frames, so pairs need not cross a shard
+    pairs: int  # anchors with a partner
+    bytes: int  # of its tars
+    recordings: int
+    envs: dict[str, int]  # env -> recordings, sorted by env
+
+    def to_dict(self) -> dict:
+        return asdict(self)
+
+    @classmethod
+    def from_dict(cls, d: Mapping) -> SplitSummary:
+        return cls(**{f.name: d[f.name] for f in fields(cls)})
+
+
 @dataclass
 class Tally:
     """Running totals over the written shards, for the manifest and the card."""
@@ -139,17 +159,17 @@ class Tally:
                 "name": m["recording_name"], "env": m["env"], "task": m["task"], "split": m["split"], "samples": 0})
             rec["samples"] += 1
 
-    def splits(self) -> dict[str, dict]:
+    def splits(self) -> dict[str, SplitSummary]:
         out = {}
         for split in fmt.SPLITS:
             shards = [s for s in self.shards if s.split == split]
             if not shards:
                 continue
             recs = [r for r in self.recordings.values() if r["split"] == split]
-            out[split] = {"shards": len(shards), "samples": sum(s.samples for s in shards),
-                          "context_samples": sum(s.context_samples for s in shards),
-                          "pairs": self.pairs[split], "bytes": sum(s.bytes for s in shards),
-                          "recordings": len(recs), "envs": dict(sorted(Counter(r["env"] for r in recs).items()))}
+            out[split] = SplitSummary(shards=len(shards), samples=sum(s.samples for s in shards),
+                                      context_samples=sum(s.context_samples for s in shards),
+                                      pairs=self.pairs[split], bytes=sum(s.bytes for s in shards),
+                                      recordings=len(recs), envs=dict(sorted(Counter(r["env"] for r in recs).items())))
         return out
 
 
@@ -164,7 +184,7 @@ def build_manifest(config: ShardConfig, catalog: dict, tally: Tally, index_sha25
         "index": {"file": fmt.INDEX_FILE, "sha256": index_sha256},
         "shards": [{"name": s.name, "split": s.split, "sha256": s.sha256, "samples": s.samples,
                     "context_samples": s.context_samples, "bytes": s.bytes} for s in tally.shards],
-        "splits": tally.splits(),
+        "splits": {name: s.to_dict() for name, s in tally.splits().items()},
         **tally.stats.as_dict(),
         "recordings": recordings,
     }

@@ -30,6 +30,8 @@ import hashlib
 import logging
 from collections.abc import Sequence
 
+from playful.ingest.catalog import RecordingRow
+
 from .config import ShardConfig
 from .format import SPLITS, Segment
 
@@ -44,20 +46,19 @@ def _unit_hash(*parts: object) -> float:
     return int.from_bytes(digest[:8], "big") / _SCALE
 
 
-def _recording_order(row: dict) -> tuple:
+def _recording_order(row: RecordingRow) -> tuple:
     # The catalog's own order (write_recordings), so shards follow recordings.parquet.
-    return (row["env"], row["name"], row["id"])
+    return (row.env, row.name, row.id)
 
 
-def eligible_recordings(recordings: Sequence[dict], task: str) -> list[dict]:
+def eligible_recordings(recordings: Sequence[RecordingRow], task: str) -> list[RecordingRow]:
     """The rows that take part, in recording order; ValueError naming the tasks there are."""
-    rows = [r for r in recordings
-            if r.get("status") == "ok" and r.get("task") == task and (r.get("frames_kept") or 0) > 0]
+    rows = [r for r in recordings if r.ok and r.task == task and (r.frames_kept or 0) > 0]
     if not rows:
         usable: dict[str, int] = {}
         for r in recordings:
-            ok = r.get("status") == "ok" and (r.get("frames_kept") or 0) > 0
-            usable[r.get("task")] = usable.get(r.get("task"), 0) + int(ok)
+            ok = r.ok and (r.frames_kept or 0) > 0
+            usable[r.task] = usable.get(r.task, 0) + int(ok)
         tasks = sorted(usable, key=str)
         found = ", ".join(f"{t} ({usable[t]} usable)" for t in tasks) or "none"
         raise ValueError(f"--task {task!r}: no recording with status ok and frames_kept > 0; "
@@ -99,24 +100,24 @@ def _split_by_hash(ids: Sequence[str], *, val: float, test: float, seed: int) ->
             for k, i in enumerate(order)}
 
 
-def assign_splits(recordings: Sequence[dict], *, val: float, test: float,
+def assign_splits(recordings: Sequence[RecordingRow], *, val: float, test: float,
                   test_envs: Sequence[str], seed: int) -> dict[str, str]:
     """Recording id -> "train" | "val" | "test" (see the module docstring for the rules)."""
     if not (0 <= val < 1 and 0 <= test < 1 and val + test < 1):
         raise ValueError(f"val {val} and test {test} must be in [0, 1) and sum below 1")
     if test_envs and test:
         raise ValueError(f"give either test={test} or test_envs={list(test_envs)}, not both")
-    ids = [r["id"] for r in recordings]
+    ids = [r.id for r in recordings]
     if len(set(ids)) != len(ids):
         dup = sorted({i for i in ids if ids.count(i) > 1})
         raise ValueError(f"recording ids must be unique; repeated: {', '.join(dup)}")
-    envs = {r["env"] for r in recordings}
+    envs = {r.env for r in recordings}
     unknown = [e for e in test_envs if e not in envs]
     if unknown:
         raise ValueError(f"--test-envs {', '.join(unknown)} not among the recordings' envs; "
                          f"envs: {', '.join(sorted(envs)) or 'none'}")
     held_out = set(test_envs)
-    splits = {r["id"]: "test" for r in recordings if r["env"] in held_out}
+    splits = {r.id: "test" for r in recordings if r.env in held_out}
     rest = [i for i in ids if i not in splits]
     splits.update(_split_by_hash(rest, val=val, test=0.0 if test_envs else test, seed=seed))
     return splits
@@ -151,10 +152,10 @@ def _merge_adjacent(segments: list[Segment]) -> list[Segment]:
     return merged
 
 
-def _train_fraction(rows: Sequence[dict], config: ShardConfig) -> list[Segment]:
+def _train_fraction(rows: Sequence[RecordingRow], config: ShardConfig) -> list[Segment]:
     """Segments of train taken in hash-priority order until they hold ``fraction`` of its frames."""
-    pieces = [(_unit_hash("segment", config.seed, r["id"], a), r["id"], a, b)
-              for r in rows for a, b in segment_bounds(int(r["frames_kept"]), config.segment_frames)]
+    pieces = [(_unit_hash("segment", config.seed, r.id, a), r.id, a, b)
+              for r in rows for a, b in segment_bounds(int(r.frames_kept), config.segment_frames)]
     pieces.sort()  # ties (never in practice) break by id and start, still deterministic
     target = config.fraction * sum(b - a for _, _, a, b in pieces)
     taken, frames = [], 0
@@ -166,7 +167,7 @@ def _train_fraction(rows: Sequence[dict], config: ShardConfig) -> list[Segment]:
     return [Segment(rid, "train", a, b) for rid, a, b in taken]
 
 
-def select_segments(recordings: Sequence[dict], config: ShardConfig) -> list[Segment]:
+def select_segments(recordings: Sequence[RecordingRow], config: ShardConfig) -> list[Segment]:
     """The frames of the shard set as Segments, ordered by split, recording (env, name, id), start.
 
     Adjacent selected segments of one recording are merged. Raises ValueError
@@ -175,15 +176,14 @@ def select_segments(recordings: Sequence[dict], config: ShardConfig) -> list[Seg
     rows = eligible_recordings(recordings, config.task)
     splits = assign_splits(rows, val=config.val, test=config.test,
                            test_envs=config.test_envs, seed=config.seed)
-    train = [r for r in rows if splits[r["id"]] == "train"]
+    train = [r for r in rows if splits[r.id] == "train"]
     if not train:
         raise ValueError(f"no recording of task {config.task!r} is left for train "
                          f"(--test-envs {', '.join(config.test_envs) or '-'}); "
                          f"leave at least one env out of --test-envs")
     segments = _train_fraction(train, config)
-    segments += [Segment(r["id"], splits[r["id"]], 0, int(r["frames_kept"]))
-                 for r in rows if splits[r["id"]] != "train"]
-    rank = {r["id"]: k for k, r in enumerate(rows)}  # rows are in recording order
+    segments += [Segment(r.id, splits[r.id], 0, int(r.frames_kept)) for r in rows if splits[r.id] != "train"]
+    rank = {r.id: k for k, r in enumerate(rows)}  # rows are in recording order
     segments.sort(key=lambda s: (SPLITS.index(s.split), rank[s.recording], s.start))
     segments = _merge_adjacent(segments)
     log.info("selected %s", ", ".join(

@@ -340,7 +340,7 @@ def check_wids(run: _Run, manifest: dict, infos: dict[str, ShardInfo]) -> None:
 
 def check_totals(run: _Run, manifest: dict, tally: Tally) -> None:
     """The manifest's splits, recordings and train action statistics against those of the tars."""
-    want = tally.splits()
+    want = {name: s.to_dict() for name, s in tally.splits().items()}
     for split in sorted(set(manifest["splits"]) | set(want)):
         got_s, want_s = manifest["splits"].get(split) or {}, want.get(split) or {}
         for k in sorted(set(got_s) | set(want_s)):

@@ -11,7 +11,8 @@ from __future__ import annotations
 
 import logging
 from collections import defaultdict
-from dataclasses import asdict, dataclass, field
+from collections.abc import Mapping
+from dataclasses import asdict, dataclass, fields
 from pathlib import Path
 from typing import Iterator
 
@@ -29,7 +30,8 @@ from playful.train.objectives import STILL, BehaviourCloning, channels_last
 
 log = logging.getLogger(__name__)
 
-__all__ = ["EvalResult", "Tally", "evaluate", "load_policy_model", "predict_samples", "split_mse", "split_tally"]
+__all__ = ["EvalResult", "EvalRow", "Tally", "evaluate", "load_policy_model", "predict_samples", "split_mse",
+           "split_tally"]
 
 
 @dataclass
@@ -59,7 +61,29 @@ class Tally:
 
 
 @dataclass(frozen=True)
+class EvalRow:
+    """The scores of one recording: an entry of ``eval-<split>.json``'s ``recordings``."""
+
+    recording: str  # its name, e.g. GX010001
+    env: str
+    samples: int
+    moving_samples: int
+    mse: float
+    cosine: float | None  # None: no true action moves
+    angle_deg: float | None
+
+    def to_dict(self) -> dict:
+        return asdict(self)
+
+    @classmethod
+    def from_dict(cls, d: Mapping) -> EvalRow:
+        return cls(**{f.name: d[f.name] for f in fields(cls)})
+
+
+@dataclass(frozen=True)
 class EvalResult:
+    """What ``play eval`` writes to ``eval-<split>.json``: the scores of a split and of each recording."""
+
     run: str
     shards: str
     split: str
@@ -69,10 +93,22 @@ class EvalResult:
     mse: float
     cosine: float | None  # None: no true action moves
     angle_deg: float | None
-    recordings: list[dict] = field(default_factory=list)
+    recordings: tuple[EvalRow, ...] = ()  # sorted by name
 
     def to_json_dict(self) -> dict:
-        return asdict(self)
+        return asdict(self) | {"recordings": [r.to_dict() for r in self.recordings]}
+
+    @classmethod
+    def from_json_dict(cls, d: Mapping) -> EvalResult:
+        """From ``eval-<split>.json``'s object; ValueError naming a missing field."""
+        missing = [f.name for f in fields(cls) if f.name not in d]
+        if missing or not isinstance(d["recordings"], list):
+            raise ValueError(f"an eval result needs {', '.join(missing or ['recordings as a list'])}")
+        try:
+            rows = tuple(EvalRow.from_dict(r) for r in d["recordings"])
+        except (KeyError, TypeError) as err:
+            raise ValueError(f"an eval result's recordings need every field of a row: {err}") from err
+        return cls(**{f.name: d[f.name] for f in fields(cls) if f.name != "recordings"}, recordings=rows)
 
 
 def load_policy_model(path: Path) -> tuple[BehaviourCloning, dict]:
@@ -134,7 +170,7 @@ def evaluate(config: EvalConfig) -> EvalResult:
             envs[meta["recording_name"]] = meta["env"]
     if overall.samples == 0:
         raise ValueError(f"{config.shards}: split {config.split!r} has no sample with a valid action")
-    rows = [{"recording": name, "env": envs[name], **t.summary()} for name, t in sorted(per_recording.items())]
+    rows = tuple(EvalRow(recording=name, env=envs[name], **t.summary()) for name, t in sorted(per_recording.items()))
     result = EvalResult(str(config.run), str(config.shards), config.split, state.get("action_space", "stored"),
                         **overall.summary(), recordings=rows)
     run_dir = config.run if config.run.is_dir() else config.run.parent

@@ -1,10 +1,12 @@
+import json
+
 import pyarrow as pa
 import pyarrow.parquet as pq
 import pytest
 
 from playful.experiment.benchmark import DEMO_SECONDS, check_splits
 from playful.experiment.config import PRESETS, BenchmarkConfig
-from playful.shards.format import INDEX_FILE
+from playful.shards.format import INDEX_FILE, MANIFEST_FILE
 
 
 def _shards(folder, rows):
@@ -51,3 +53,27 @@ def test_the_full_presets_are_in_the_papers_regime(preset):
     demo_frames = bench.demos * DEMO_SECONDS * bench.fps
     assert play_frames >= 20 * demo_frames  # the paper: 30,000 play frames against about 1,400
     assert len(bench.play_envs) >= 15 and len(bench.test_envs) >= 3
+
+
+def test_a_catalog_of_an_older_format_is_rebuilt_not_refused(synth_catalog, tmp_path):
+    """The experiment owns its catalogs: one an older playful made is re-ingested in the current format."""
+    from playful.experiment.benchmark import build_from_videos
+    from playful.ingest.catalog import CATALOG_JSON, FORMAT_VERSION, read_recordings
+
+    videos = tmp_path / "videos"
+    videos.mkdir()
+    (videos / "play").symlink_to(synth_catalog.parent / "videos", target_is_directory=True)
+    bench = BenchmarkConfig(play_envs=("kitchen",), train_envs=("kitchen",), test_envs=("library",),
+                            play_recordings=1, play_seconds=4.0, demos=1, test_demos=1, fps=5.0, size=32)
+    data = tmp_path / "data"
+    build_from_videos(videos, data, bench, ("library",), {"play"})
+    meta = data / "catalog" / "play" / CATALOG_JSON
+    older = json.loads(meta.read_text()) | {"format_version": FORMAT_VERSION - 1}
+    meta.write_text(json.dumps(older))
+
+    made = build_from_videos(videos, data, bench, ("library",), {"play"})
+
+    assert json.loads(meta.read_text())["format_version"] == FORMAT_VERSION
+    rows = read_recordings(data / "catalog" / "play")
+    assert len(rows) == 4 and all(r.ok for r in rows)
+    assert (made["play"] / MANIFEST_FILE).is_file()

@@ -27,11 +27,11 @@ FPS = 10
 
 
 def frames_of(out, row) -> dict:
-    return pq.read_table(cat.frames_path(out, row["id"])).to_pydict()
+    return pq.read_table(cat.frames_path(out, row.id)).to_pydict()
 
 
-def rows_by_name(out) -> dict[str, dict]:
-    return {r["name"]: r for r in cat.read_recordings(out).to_pylist()}
+def rows_by_name(out) -> dict[str, cat.RecordingRow]:
+    return {r.name: r for r in cat.read_recordings(out)}
 
 
 @pytest.fixture(scope="module")
@@ -57,11 +57,11 @@ def test_every_recording_is_ingested(catalog_full_rate):
     assert summary.ok == 3 and not summary.failed and summary.frames == 30 + 30 + 25
     rows = rows_by_name(out)
     assert set(rows) == {"GX010001", "GX010002", "GX010003"}
-    assert [rows[n]["env"] for n in ("GX010001", "GX010002", "GX010003")] == ["kitchen", "office", "lab"]
+    assert [rows[n].env for n in ("GX010001", "GX010002", "GX010003")] == ["kitchen", "office", "lab"]
     lab = rows["GX010003"]
-    assert [os.path.basename(p) for p in lab["source_files"]] == ["GX010003.MP4", "GX020003.MP4", "GX030003.MP4"]
-    assert lab["frames_kept"] == 25 and lab["poses_valid"] == 25 and lab["telemetry"] and lab["pose_source"] == "sidecar:tum"
-    assert lab["codec"] == "h264" and (lab["width"], lab["height"]) == (320, 240) and lab["duration"] == pytest.approx(2.5)
+    assert [os.path.basename(p) for p in lab.source_files] == ["GX010003.MP4", "GX020003.MP4", "GX030003.MP4"]
+    assert lab.frames_kept == 25 and lab.poses_valid == 25 and lab.telemetry and lab.pose_source == "sidecar:tum"
+    assert lab.codec == "h264" and (lab.width, lab.height) == (320, 240) and lab.duration == pytest.approx(2.5)
 
 
 def test_actions_equal_the_ground_truth(catalog_full_rate, videos):
@@ -78,7 +78,7 @@ def test_actions_equal_the_ground_truth(catalog_full_rate, videos):
         assert np.abs(raw - trans).max() < 1e-6 and np.abs(np.array(frames["rot_delta"][:-1]) - rot).max() < 1e-6
         norms = np.linalg.norm(trans, axis=1)
         scale = np.percentile(norms[norms > 0], RUN_MAX_PERCENTILE)  # run-max: a robust maximum
-        assert row["action_scale"] == pytest.approx(scale)
+        assert row.action_scale == pytest.approx(scale)
         assert np.abs(np.array(frames["action"][:-1]) - trans / scale).max() < 1e-6
         assert frames["action_valid"] == [True] * (len(t) - 1) + [False] and frames["action"][-1] is None
 
@@ -110,6 +110,7 @@ def test_lower_rate_keeps_every_other_frame_and_spans_two_steps(videos, tmp_path
     assert np.abs(np.array(frames["action"][:-1]) - trans).max() < 1e-6  # norm none: action == raw
 
 
+@pytest.mark.slow
 def test_real_gopro_files_ingest_with_telemetry(gopro_dir, tmp_path):
     videos = tmp_path / "gopro"
     videos.mkdir()
@@ -120,11 +121,11 @@ def test_real_gopro_files_ingest_with_telemetry(gopro_dir, tmp_path):
     rows = rows_by_name(tmp_path / "cat")
     heromode = rows["max-heromode"]
     # no sidecar: --poses auto falls back to visual odometry, IMU-aided by the camera's CORI
-    assert heromode["telemetry"] and heromode["pose_source"] == "vo+imu" and heromode["env"] == "gopro"
-    assert heromode["frames_kept"] == int(np.ceil(315 / 29.97 * 5))  # the first frame at or after each 0.2 s
+    assert heromode.telemetry and heromode.pose_source == "vo+imu" and heromode.env == "gopro"
+    assert heromode.frames_kept == int(np.ceil(315 / 29.97 * 5))  # the first frame at or after each 0.2 s
     frames = frames_of(tmp_path / "cat", heromode)
     assert all(v is not None for v in frames["imu_orientation"]) and all(v is not None for v in frames["gyro_mean"])
-    assert sum(frames["pose_valid"]) >= 0.9 * heromode["frames_kept"]
+    assert sum(frames["pose_valid"]) >= 0.9 * heromode.frames_kept
     assert all((q is None) == (not v) for q, v in zip(frames["pose_quality"], frames["pose_valid"]))
     assert all((s is None) == (not v) for s, v in zip(frames["pose_segment"], frames["pose_valid"]))
     seg = frames["pose_segment"]
@@ -165,6 +166,7 @@ def make_bad_inputs(root, sources) -> dict[str, str]:
             "novideo": "no video stream"}
 
 
+@pytest.mark.slow
 def test_bad_inputs_are_rows_not_crashes(videos, tmp_path):
     root = tmp_path / "videos"
     shutil.copytree(videos / "kitchen", root / "kitchen")
@@ -175,9 +177,9 @@ def test_bad_inputs_are_rows_not_crashes(videos, tmp_path):
     assert summary.ok == 2 and len(summary.failed) == len(expected)
     rows = rows_by_name(tmp_path / "cat")
     for name, words in expected.items():
-        assert rows[name]["status"] == "error" and words in rows[name]["error"], rows[name]["error"]
-        assert not cat.frames_path(tmp_path / "cat", rows[name]["id"]).exists()
-    assert rows["GX010001"]["status"] == rows["GX010002"]["status"] == "ok"
+        assert rows[name].status == "error" and words in rows[name].error, rows[name].error
+        assert not cat.frames_path(tmp_path / "cat", rows[name].id).exists()
+    assert rows["GX010001"].status == rows["GX010002"].status == "ok"
     assert not list((tmp_path / "cat").rglob(f"*{PARTIAL}*"))
 
 
@@ -188,8 +190,8 @@ def test_damage_mid_stream_keeps_the_good_frames_and_counts_the_lost(videos, tmp
     (tmp_path / "v").mkdir()
     (tmp_path / "v" / "damaged.mp4").write_bytes(bytes(data))
     (row,) = ingest(IngestConfig(videos=tmp_path / "v", out=tmp_path / "cat", fps=FPS, workers=1)).rows
-    assert row["status"] == "ok" and row["frames_lost"] >= 1
-    assert 15 <= row["frames_kept"] <= 30 - row["frames_lost"]
+    assert row.ok and row.frames_lost >= 1
+    assert 15 <= row.frames_kept <= 30 - row.frames_lost
     frames = frames_of(tmp_path / "cat", row)
     assert [round(t * FPS) for t in frames["time"]] == frames["source_index"]  # the survivors keep their place
 
@@ -203,12 +205,12 @@ def test_rerun_skips_done_recordings_and_overwrite_redoes_them(videos, tmp_path)
     shutil.copytree(videos / "office", moved)
     after_move = ingest(IngestConfig(videos=moved, out=tmp_path, fps=FPS, size=64, workers=1))
     assert after_move.skipped == 1 and after_move.rows == (), "the id is content-derived: a move is not new work"
-    assert cat.read_recordings(tmp_path).column("source_files").to_pylist() == [[str(moved / "GX010002.MP4")]]
+    assert [r.source_files for r in cat.read_recordings(tmp_path)] == [(str(moved / "GX010002.MP4"),)]
     redo = ingest(IngestConfig(videos=videos / "office", out=tmp_path, fps=FPS, size=64, workers=1, overwrite=True))
     assert redo.ok == 1 and redo.skipped == 0
     pushed = ingest(IngestConfig(videos=videos / "office", out=tmp_path, fps=FPS, size=64, workers=1, task="push"))
     assert pushed.ok == 1, "a new task tag re-labels the recording"
-    assert cat.read_recordings(tmp_path).column("task").to_pylist() == ["push"]
+    assert [r.task for r in cat.read_recordings(tmp_path)] == ["push"]
 
 
 def test_other_catalog_settings_are_refused_without_overwrite(videos, tmp_path):
@@ -219,9 +221,9 @@ def test_other_catalog_settings_are_refused_without_overwrite(videos, tmp_path):
     assert summary.ok == 1 and json.loads((tmp_path / "catalog.json").read_text())["fps"] == 5
 
 
-def catalog_content(out) -> tuple[list[dict], dict[str, dict]]:
-    rows = cat.read_recordings(out).to_pylist()
-    return rows, {r["id"]: pq.read_table(cat.frames_path(out, r["id"])).to_pydict() for r in rows if r["status"] == "ok"}
+def catalog_content(out) -> tuple[list[cat.RecordingRow], dict[str, dict]]:
+    rows = cat.read_recordings(out)
+    return rows, {r.id: pq.read_table(cat.frames_path(out, r.id)).to_pydict() for r in rows if r.ok}
 
 
 @pytest.mark.slow
@@ -231,7 +233,7 @@ def test_sigkill_at_any_moment_then_rerun_gives_the_uninterrupted_catalog(tmp_pa
     command = [sys.executable, "-m", "playful.cli", "ingest", str(videos), "--fps", str(FPS), "--size", "96",
                "--workers", "1", "--quiet"]
     start = time.perf_counter()
-    subprocess.run(command + ["--out", str(tmp_path / "reference")], check=True)
+    subprocess.run(command + ["--out", str(tmp_path / "reference")], check=True, timeout=600)
     full = time.perf_counter() - start
     killed = tmp_path / "killed"
     done = lambda: len(list((killed / cat.STATE_DIR).glob("*.json")))  # noqa: E731
@@ -248,25 +250,26 @@ def test_sigkill_at_any_moment_then_rerun_gives_the_uninterrupted_catalog(tmp_pa
         else:
             time.sleep(full * fraction)
         proc.send_signal(signal.SIGKILL)
-        proc.wait()
+        proc.wait(timeout=60)
         done_after_kill.append(done())
     assert any(0 < n < 4 for n in done_after_kill), f"no kill landed mid-run: {done_after_kill}"
-    subprocess.run(command + ["--out", str(killed)], check=True)
+    subprocess.run(command + ["--out", str(killed)], check=True, timeout=600)
     assert catalog_content(killed) == catalog_content(tmp_path / "reference")
     assert not list(killed.rglob(f"*{PARTIAL}*"))
 
 
+@pytest.mark.slow
 def test_task_demonstrations_ingest_with_their_task_tag_and_gripper(tmp_path):
     synth(SynthConfig(out=tmp_path / "push", kind="push", recordings=2, seconds=8, fps=FPS, env=("kitchen", "lab")))
     summary = ingest(IngestConfig(videos=tmp_path / "push", out=tmp_path / "cat", fps=FPS, task="push", workers=2))
     assert summary.ok == 2 and not summary.failed
     for row in summary.rows:
-        assert row["task"] == "push" and row["env"] in ("kitchen", "lab") and row["poses_valid"] == row["frames_kept"]
+        assert row.task == "push" and row.env in ("kitchen", "lab") and row.poses_valid == row.frames_kept
         frames = frames_of(tmp_path / "cat", row)
-        folder = tmp_path / "push" / row["env"]
-        truth = np.loadtxt(folder / f"{row['name']}.gripper.csv", delimiter=",", skiprows=1)
+        folder = tmp_path / "push" / row.env
+        truth = np.loadtxt(folder / f"{row.name}.gripper.csv", delimiter=",", skiprows=1)
         assert np.allclose(frames["gripper"], truth[:, 1], atol=1e-6)
-        _, T = read_tum(folder / f"{row['name']}.tum")
+        _, T = read_tum(folder / f"{row.name}.tum")
         trans, _ = relative_actions(T)
         assert np.abs(np.array(frames["raw_action"][:-1]) - trans).max() < 1e-6
 
@@ -303,7 +306,7 @@ def test_workers_die_with_a_killed_main_process_and_a_rerun_completes(tmp_path):
     synth(SynthConfig(out=videos, recordings=4, seconds=6.0, fps=FPS, env=("garage", "lounge"), seed=21, workers=1))
     command = [sys.executable, "-m", "playful.cli", "ingest", str(videos), "--fps", str(FPS), "--size", "96",
                "--workers", "2", "--quiet"]
-    subprocess.run(command + ["--out", str(tmp_path / "reference")], check=True)
+    subprocess.run(command + ["--out", str(tmp_path / "reference")], check=True, timeout=600)
     out = tmp_path / "killed"
     proc = subprocess.Popen(command + ["--out", str(out)])
     try:
@@ -315,7 +318,7 @@ def test_workers_die_with_a_killed_main_process_and_a_rerun_completes(tmp_path):
         running = proc.poll() is None
     finally:
         proc.send_signal(signal.SIGKILL)  # the main process only
-        proc.wait()
+        proc.wait(timeout=60)
     try:
         assert running and spooling and spooling <= set(workers), (spooling, workers)
         gone_by = time.monotonic() + 5
@@ -325,7 +328,7 @@ def test_workers_die_with_a_killed_main_process_and_a_rerun_completes(tmp_path):
     finally:
         for pid in filter(process_alive, workers):  # never leave them behind, even when the test fails
             os.kill(pid, signal.SIGKILL)
-    subprocess.run(command + ["--out", str(out)], check=True)  # at once
+    subprocess.run(command + ["--out", str(out)], check=True, timeout=600)  # at once
     assert catalog_content(out) == catalog_content(tmp_path / "reference")
     assert not list(out.rglob(f"*{PARTIAL}*"))
 
@@ -350,8 +353,8 @@ def test_a_fixed_file_replaces_its_error_row(videos, tmp_path):
     (root / "gone.mp4").unlink()
     summary = ingest(config)
     assert summary.ok == 1 and not summary.failed
-    rows = cat.read_recordings(out).to_pylist()
-    assert [(r["name"], r["status"]) for r in rows if r["env"] == "office"] == [("clip", "ok")]
+    rows = cat.read_recordings(out)
+    assert [(r.name, r.status) for r in rows if r.env == "office"] == [("clip", "ok")]
     errors = inspect_catalog(out)["errors"]
     assert [e["name"] for e in errors] == ["other"], "only the current failure, from the other folder, remains"
     assert len(list((out / cat.STATE_DIR).glob("*.json"))) == 2

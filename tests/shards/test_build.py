@@ -18,6 +18,8 @@ from playful.shards import format as fmt
 from playful.shards.build import shard
 from playful.shards.card import FIELD_DOCS, recipe_code
 from playful.shards.config import ShardConfig
+from playful.shards.manifest import SplitSummary
+from tests.helpers import v1_catalog
 
 
 @pytest.fixture(scope="module")
@@ -28,7 +30,8 @@ def catalog(synth_catalog) -> Path:
 
 @pytest.fixture(scope="module")
 def built(catalog, tmp_path_factory) -> tuple[ShardConfig, dict]:
-    config = ShardConfig(catalog=catalog, out=tmp_path_factory.mktemp("built") / "shards", val=0.25, license="CC-BY-4.0")
+    config = ShardConfig(catalog=catalog, out=tmp_path_factory.mktemp("built") / "shards", val=0.25,
+                         license="CC-BY-4.0")
     shard(config)
     return config, json.loads((config.out / fmt.MANIFEST_FILE).read_text())
 
@@ -85,7 +88,7 @@ def test_a_failure_midway_leaves_the_previous_set_and_no_temporary_folder(catalo
 def broken_copy(catalog: Path, tmp_path: Path) -> tuple[Path, str]:
     copy = tmp_path / "catalog"
     shutil.copytree(catalog, copy)
-    return copy, cat.read_recordings(copy).to_pylist()[0]["id"]
+    return copy, cat.read_recordings(copy)[0].id
 
 
 @pytest.mark.parametrize("damage", ["no recordings", "no frames file", "garbage frames file", "rows mismatch"])
@@ -140,7 +143,7 @@ def test_fingerprint_follows_the_catalog_contents(catalog, tmp_path):
     from playful.shards.manifest import catalog_fingerprint
 
     copy, rec_id = broken_copy(catalog, tmp_path)
-    rows = cat.read_recordings(copy).to_pylist()
+    rows = cat.read_recordings(copy)
     moved = tmp_path / "moved"
     copy.rename(moved)
     assert catalog_fingerprint(moved, rows) == catalog_fingerprint(catalog, rows)
@@ -212,7 +215,7 @@ def test_samples_carry_the_pose_segment_and_older_catalogs_give_null(catalog, tm
     ours = sorted((m["frame_index"], m["pose_segment"]) for m in metas.values() if m["recording"] == rec_id)
     assert ours == [(t, 0 if t < 20 else 1) for t, _ in ours] and len(ours) == table.num_rows
     assert {m["pose_segment"] for m in metas.values() if m["recording"] != rec_id} == {None}  # sidecar poses
-    # a catalog written before pose_segment existed: the samples say null
+    # a catalog without a pose_segment column: the samples say null
     pq.write_table(table.drop_columns(["pose_segment"]), path)
     shard(ShardConfig(catalog=copy, out=tmp_path / "old"))
     assert {m["pose_segment"] for m in _sample_metas(tmp_path / "old").values()} == {None}
@@ -301,11 +304,38 @@ def test_overwrite_replaces_a_shard_set_or_fills_an_empty_folder(catalog, tmp_pa
 
 
 def test_an_offset_that_leaves_no_pair_is_refused_naming_the_longest_recording(catalog, tmp_path):
-    longest = max(cat.read_recordings(catalog).column("frames_kept").to_pylist())
+    longest = max(r.frames_kept for r in cat.read_recordings(catalog))
     with pytest.raises(ValueError, match=rf"--offset {longest} leaves no .* longest recording has {longest} kept"):
         shard(ShardConfig(catalog=catalog, out=tmp_path / "shards", offset=longest))
     assert not (tmp_path / "shards").exists() and list(tmp_path.iterdir()) == []
     with pytest.raises(ValueError, match=r"longest selected segment 8 \(--segment-frames 8\)"):
         shard(ShardConfig(catalog=catalog, out=tmp_path / "shards", offset=12, segment_frames=8, val=0, fraction=0.1))
     summary = shard(ShardConfig(catalog=catalog, out=tmp_path / "shards", offset=longest - 1))
-    assert sum(s["pairs"] for s in summary.splits.values()) > 0
+    assert sum(s.pairs for s in summary.splits.values()) > 0
+
+
+def test_the_summary_splits_are_the_manifest_s(built):
+    config, manifest = built
+    summary = shard(config)
+    assert summary.up_to_date and all(isinstance(s, SplitSummary) for s in summary.splits.values())
+    assert {name: s.to_dict() for name, s in summary.splits.items()} == manifest["splits"]
+
+
+def test_play_shard_packs_a_v1_catalog(tmp_path):
+    from typer.testing import CliRunner
+
+    from playful.cli import app
+    from playful.shards.verify import verify
+
+    catalog, out = v1_catalog(tmp_path), tmp_path / "shards"
+    result = CliRunner().invoke(app, ["shard", str(catalog), "--out", str(out), "--offset", "1", "--quiet"])
+    assert result.exit_code == 0, result.output
+    assert verify(out).ok
+    manifest = json.loads((out / fmt.MANIFEST_FILE).read_text())
+    assert manifest["catalog"]["settings"]["size"] == 32 and manifest["catalog"]["recordings"] == 3
+    assert sorted(r["name"] for r in manifest["recordings"]) == ["GX010001", "GX010002"]  # not the error row
+    assert sorted(manifest["splits"]) == ["train", "val"] and manifest["action_count"] == 9
+    segments = {(m["recording_name"], m["frame_index"]): m["pose_segment"] for m in _sample_metas(out).values()}
+    assert len(segments) == 20
+    assert {s for (name, _), s in segments.items() if name == "GX010001"} == {None}  # written before segments
+    assert {s for (name, _), s in segments.items() if name == "GX010002"} == {0}

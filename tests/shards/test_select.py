@@ -8,6 +8,7 @@ from itertools import pairwise
 
 import pytest
 
+from playful.ingest.catalog import RecordingRow
 from playful.shards.config import ShardConfig
 from playful.shards.format import SPLITS
 from playful.shards.select import assign_splits, segment_bounds, select_segments
@@ -16,14 +17,15 @@ FRACTIONS = (0.01, 0.10, 0.25, 0.50, 1.0)
 
 
 def recording(name: str, env: str = "kitchen", frames: int = 300, task: str = "play",
-              status: str = "ok") -> dict:
-    """A recordings.parquet row with the columns selection reads."""
+              status: str = "ok") -> RecordingRow:
+    """A catalog row with what selection reads; the other columns are left unset."""
     rid = hashlib.sha256(f"{env}/{name}".encode()).hexdigest()[:16]
-    return {"id": rid, "name": name, "env": env, "task": task, "status": status, "frames_kept": frames}
+    return RecordingRow(id=rid, name=name, source_files=(f"{name}.MP4",), env=env, task=task, status=status,
+                        settings="{}", software_version="test", frames_kept=frames)
 
 
 @pytest.fixture
-def catalog() -> list[dict]:
+def catalog() -> list[RecordingRow]:
     """~20 recordings of 100-1000 frames over three envs, plus rows that must not take part."""
     rng = random.Random(7)
     rows = [recording(f"GX01{k:04d}", env=("kitchen", "desk", "garden")[k % 3], frames=rng.randint(100, 1000))
@@ -41,10 +43,10 @@ def test_fractions_are_nested_and_one_is_everything(catalog):
     sets = [frames_of(select_segments(catalog, ShardConfig(fraction=f, val=0.15, test=0.15)), "train")
             for f in FRACTIONS]
     assert all(small < big for small, big in pairwise(sets))
-    usable = [r for r in catalog if r["frames_kept"] and r["task"] == "play" and r["status"] == "ok"]
+    usable = [r for r in catalog if r.frames_kept and r.task == "play" and r.status == "ok"]
     splits = assign_splits(usable, val=0.15, test=0.15, test_envs=(), seed=0)
-    everything = {(r["id"], f) for r in catalog if splits.get(r["id"]) == "train" and r["task"] == "play"
-                  for f in range(r["frames_kept"])}
+    everything = {(r.id, f) for r in catalog if splits.get(r.id) == "train" and r.task == "play"
+                  for f in range(r.frames_kept)}
     assert sets[-1] == everything
 
 
@@ -62,8 +64,8 @@ def test_val_and_test_are_whole_and_the_same_for_every_fraction(catalog):
     runs = [select_segments(catalog, ShardConfig(fraction=f, val=0.2, test=0.2, seed=3)) for f in FRACTIONS]
     held = [[s for s in run if s.split != "train"] for run in runs]
     assert held[0] and all(h == held[0] for h in held)
-    by_id = {r["id"]: r for r in catalog}
-    assert all(s.start == 0 and s.stop == by_id[s.recording]["frames_kept"] for s in held[0])
+    by_id = {r.id: r for r in catalog}
+    assert all(s.start == 0 and s.stop == by_id[s.recording].frames_kept for s in held[0])
     assert len({s.recording for s in held[0]}) == len(held[0])  # one segment per recording
 
 
@@ -73,17 +75,17 @@ def test_splits_are_disjoint_by_recording_and_cover_the_eligible(catalog):
     for s in segments:
         owner.setdefault(s.recording, set()).add(s.split)
     assert all(len(v) == 1 for v in owner.values())
-    eligible = {r["id"] for r in catalog
-                if r["status"] == "ok" and r["task"] == "play" and r["frames_kept"] > 0}
+    eligible = {r.id for r in catalog
+                if r.status == "ok" and r.task == "play" and r.frames_kept > 0}
     assert set(owner) == eligible
     assert {next(iter(v)) for v in owner.values()} == set(SPLITS)
 
 
 def test_segments_are_contiguous_inside_the_recording_and_ordered(catalog):
-    by_id = {r["id"]: r for r in catalog}
-    rank = {r["id"]: (r["env"], r["name"], r["id"]) for r in catalog}
+    by_id = {r.id: r for r in catalog}
+    rank = {r.id: (r.env, r.name, r.id) for r in catalog}
     segments = select_segments(catalog, ShardConfig(fraction=0.3, val=0.1, test=0.1, segment_frames=32))
-    assert all(0 <= s.start < s.stop <= by_id[s.recording]["frames_kept"] for s in segments)
+    assert all(0 <= s.start < s.stop <= by_id[s.recording].frames_kept for s in segments)
     keys = [(SPLITS.index(s.split), rank[s.recording], s.start) for s in segments]
     assert keys == sorted(keys)
     for a, b in pairwise(segments):
@@ -93,7 +95,7 @@ def test_segments_are_contiguous_inside_the_recording_and_ordered(catalog):
 
 def test_test_envs_hold_out_whole_environments(catalog):
     splits = assign_splits(catalog, val=0.2, test=0.0, test_envs=("garden",), seed=0)
-    assert all((splits[r["id"]] == "test") == (r["env"] == "garden") for r in catalog)
+    assert all((splits[r.id] == "test") == (r.env == "garden") for r in catalog)
     assert {"train", "val"} <= set(splits.values())
     with pytest.raises(ValueError, match=r"attic.*envs: desk, garden, kitchen"):
         assign_splits(catalog, val=0.1, test=0.0, test_envs=("attic",), seed=0)

@@ -94,8 +94,8 @@ def test_samples_hold_the_catalog_bytes_and_exactly_the_sample_fields(catalog, t
     out = tmp_path / "shards"
     build(catalog, out)
     rec = read_recordings(catalog)[0]
-    frames = cat.read_frames(catalog, rec["id"], columns=["frame_index", "jpeg", "time"]).to_pylist()
-    jpegs = {fmt.sample_key(rec["id"], f["frame_index"]): f["jpeg"] for f in frames}
+    frames = cat.read_frames(catalog, rec.id, columns=["frame_index", "jpeg", "time"]).to_pylist()
+    jpegs = {fmt.sample_key(rec.id, f["frame_index"]): f["jpeg"] for f in frames}
     seen = 0
     for path in sorted(out.glob("*.tar")):
         for s in read_shard(path):
@@ -192,7 +192,7 @@ def test_tar_header_is_tarfiles(name, size):
 
 
 def tarwriter_bytes(path: Path) -> bytes:
-    """The shard's members written again with webdataset.TarWriter, as the writer once wrote them."""
+    """The shard's members written again with webdataset.TarWriter: the bytes the writer must match."""
     with tarfile.open(path) as tar:
         members = [(m.name, tar.extractfile(m).read()) for m in tar.getmembers()]
     buf = io.BytesIO()

@@ -12,7 +12,9 @@ import webdataset as wds
 
 from playful.train import EvalConfig, TrainConfig, evaluate, train
 from playful.train.augment import center_view
-from playful.train.evaluation import load_policy_model
+from playful.train.evaluation import EvalResult, load_policy_model
+
+EVAL_ROW_KEYS = ("recording", "env", "samples", "moving_samples", "mse", "cosine", "angle_deg")  # eval-<split>.json
 
 
 @pytest.fixture(scope="module")
@@ -46,11 +48,13 @@ def test_eval_mse_matches_a_hand_computation(bc_run, play_shards):
     assert result.samples == len(errors) == 39  # 40 frames in the val recording; the last has no action
     expected = torch.stack([e for _, e in errors]).mean().item()
     assert result.mse == pytest.approx(expected, rel=1e-4)
-    assert sum(r["samples"] for r in result.recordings) == result.samples
-    assert [r["recording"] for r in result.recordings] == sorted({name for name, _ in errors})
+    assert sum(r.samples for r in result.recordings) == result.samples
+    assert [r.recording for r in result.recordings] == sorted({name for name, _ in errors})
     assert -1 <= result.cosine <= 1 and 0 <= result.angle_deg <= 180
     saved = json.loads((bc_run / "eval-val.json").read_text())
     assert saved["mse"] == result.mse and saved["split"] == "val"
+    assert [sorted(r) for r in saved["recordings"]] == [sorted(EVAL_ROW_KEYS)] * len(result.recordings)
+    assert EvalResult.from_json_dict(saved) == result  # the file is the result, whole
 
 
 def test_eval_errors_name_the_problem(bc_run, play_shards, tmp_path):
