@@ -17,60 +17,17 @@ import json
 import logging
 import shutil
 import time
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict
 from pathlib import Path
 from typing import Callable
 
+from playful.demo_config import METHODS, PLAY_ENVS, TEST_ENV, TRAIN_ENVS, DemoConfig, DemoResult
+from playful.demo_report import write_report
 from playful.overwrite import Output, check_not_working_folder, check_replaceable, json_record
 
 log = logging.getLogger(__name__)
 
 __all__ = ["DemoConfig", "DemoResult", "demo", "METHODS"]
-
-PLAY_ENVS = ("kitchen", "office", "garage", "lounge", "lab", "studio")
-TRAIN_ENVS = ("kitchen", "office", "garage", "lounge")
-TEST_ENV = "workshop"  # in no play recording and no training demonstration
-# Table column -> (pretraining objective or None, BC --init)
-METHODS = {"BC": (None, "scratch"), "PLAY": ("temporal-byol", "pretrain"), "instance-BYOL": ("instance-byol", "pretrain"),
-           "AE": ("ae", "pretrain"), "VAE": ("vae", "pretrain")}
-
-
-@dataclass(frozen=True)
-class DemoConfig:
-    """Options of ``play demo``; the CLI flags have the same names."""
-
-    out: Path = Path("demo")
-    methods: tuple[str, ...] = ("BC", "PLAY", "instance-BYOL")
-    play_recordings: int = 6
-    play_seconds: float = 40.0
-    push_demos: int = 30
-    test_demos: int = 12
-    image_size: int = 64
-    batch_size: int = 32
-    pretrain_steps: int = 500
-    bc_steps: int = 400
-    workers: int = -1
-    seed: int = 0
-    overwrite: bool = False
-
-    def __post_init__(self) -> None:
-        object.__setattr__(self, "out", Path(self.out))
-        object.__setattr__(self, "methods", tuple(self.methods))
-        bad = [m for m in self.methods if m not in METHODS]
-        if bad or "BC" not in self.methods:
-            raise ValueError(f"--methods {','.join(self.methods)!r}: choose from {', '.join(METHODS)}, BC included")
-        for name in ("play_recordings", "push_demos", "test_demos", "pretrain_steps", "bc_steps"):
-            if getattr(self, name) < 1:
-                raise ValueError(f"--{name.replace('_', '-')} must be at least 1, got {getattr(self, name)}")
-
-
-@dataclass
-class DemoResult:
-    out: str
-    table: dict[str, dict[str, float | None]]
-    evals: dict[str, dict]
-    stage_seconds: dict[str, float] = field(default_factory=dict)
-    report: str = ""
 
 
 def demo(config: DemoConfig, on_stage: Callable[[str], None] | None = None,
@@ -90,8 +47,6 @@ def demo(config: DemoConfig, on_stage: Callable[[str], None] | None = None,
     table = {"push": {m: evals[m]["mse"] for m in config.methods}}
     result = DemoResult(str(out), table, evals, timer.seconds)
     with timer("report"):
-        from playful.demo_report import write_report
-
         result.report = str(write_report(config, out, runs, result))
     _write_record(out, {**asdict(result), "config": _config_record(config)})
     return result
@@ -169,7 +124,7 @@ def _ingest(out: Path) -> None:
         summary = ingest(IngestConfig(videos=out / "videos" / videos, out=out / "catalog" / catalog, fps=10,
                                       size=96, task=task))
         if summary.failed:
-            raise RuntimeError(f"ingest of {out / 'videos' / videos} failed: {summary.failed[0]['error']}")
+            raise RuntimeError(f"ingest of {out / 'videos' / videos} failed: {summary.failed[0].error}")
 
 
 def _shard(out: Path) -> None:

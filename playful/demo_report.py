@@ -6,13 +6,14 @@ from pathlib import Path
 
 import numpy as np
 
+from playful.demo_config import TEST_ENV, DemoConfig, DemoResult
+from playful.formatting import fixed
 from playful.train.report import action_arrows, learning_curves, results_table, write_png
-from playful.train.run_dir import read_metrics
 
 ARROW_FRAMES = 8
 
 
-def write_report(config, out: Path, runs: dict, result) -> Path:
+def write_report(config: DemoConfig, out: Path, runs: dict[str, dict[str, Path]], result: DemoResult) -> Path:
     """Write the three files into ``out``; returns the path of report.md."""
     methods = list(config.methods)
     write_png(out / "arrows.png", _arrows(out, runs, methods))
@@ -22,7 +23,7 @@ def write_report(config, out: Path, runs: dict, result) -> Path:
     return path
 
 
-def _arrows(out: Path, runs: dict, methods: list[str]) -> np.ndarray:
+def _arrows(out: Path, runs: dict[str, dict[str, Path]], methods: list[str]) -> np.ndarray:
     """Test frames with true (green) and predicted (red) arrows of the best pretrained method (else BC)."""
     from playful.train.evaluation import predict_samples
 
@@ -34,7 +35,7 @@ def _arrows(out: Path, runs: dict, methods: list[str]) -> np.ndarray:
     return action_arrows(picked["images"][every], pred, true, labels=labels, columns=4)
 
 
-def _curves(runs: dict, methods: list[str]) -> np.ndarray:
+def _curves(runs: dict[str, dict[str, Path]], methods: list[str]) -> np.ndarray:
     """BC training MSE per method above, pretraining loss per method below."""
     bc = {f"BC train MSE ({m})": _series(runs[m]["bc"], "mse") for m in methods}
     pre = {f"{m} pretraining loss": _series(runs[m]["pretrain"], "loss") for m in methods if "pretrain" in runs[m]}
@@ -45,22 +46,25 @@ def _curves(runs: dict, methods: list[str]) -> np.ndarray:
 
 
 def _series(run: Path, key: str) -> list[tuple[int, float]]:
+    from playful.train.run_dir import read_metrics  # here, not above: it imports torch
+
     return [(r["step"], r[key]) for r in read_metrics(run) if key in r]
 
 
-def _markdown(config, result, methods: list[str]) -> str:
+def _markdown(config: DemoConfig, result: DemoResult, methods: list[str]) -> str:
     ev = result.evals
     lines = ["# play demo", "",
              "Held-out test MSE of the predicted push actions in an environment seen in no play recording and no "
-             f"training demonstration ({_test_env()}), in the shards' normalised action space (lower is better). "
+             f"training demonstration ({TEST_ENV}), in the shards' normalised action space (lower is better). "
              "The shape of the paper's Table 1; the numbers are this run's, untuned.", "",
              results_table(result.table, methods=methods), "",
              f"For scale: always predicting the mean training action scores {_mean_action_mse(config.out):.4f}.", "",
              _verdict(result.table["push"]), "",
-             "| method | test samples | MSE | mean cosine | mean angle error (deg) |", "| --- | ---: | ---: | ---: | ---: |"]
+             "| method | test samples | MSE | mean cosine | mean angle error (deg) |",
+             "| --- | ---: | ---: | ---: | ---: |"]
     for m in methods:
         e = ev[m]
-        lines.append(f"| {m} | {e['samples']} | {e['mse']:.4f} | {_f(e['cosine'])} | {_f(e['angle_deg'], 1)} |")
+        lines.append(f"| {m} | {e['samples']} | {e['mse']:.4f} | {fixed(e['cosine'])} | {fixed(e['angle_deg'], 1)} |")
     lines += ["", "Per test recording (MSE):", "", "| recording | " + " | ".join(methods) + " |",
               "| --- | " + " | ".join("---:" for _ in methods) + " |"]
     names = [r["recording"] for r in ev[methods[0]]["recordings"]]
@@ -99,12 +103,3 @@ def _mean_action_mse(out: Path) -> float:
     test = np.array([r["action"] for r in home if r["split"] == "test"], dtype=np.float64)
     return float(np.square(test - train.mean(axis=0)).mean())
 
-
-def _f(v, digits: int = 3) -> str:
-    return "—" if v is None else f"{v:.{digits}f}"
-
-
-def _test_env() -> str:
-    from playful.demo import TEST_ENV
-
-    return TEST_ENV

@@ -4,10 +4,17 @@ from __future__ import annotations
 
 import json
 
+import pytest
 from typer.testing import CliRunner
 
-from playful.cli import app
-from playful.train import TrainConfig
+from playful.cli import _names, app
+from playful.demo_config import DemoConfig
+from playful.experiment.config import ExperimentConfig
+from playful.ingest.config import IngestConfig
+from playful.ingest.vo.mask import parse_mask
+from playful.shards.config import ShardConfig, parse_bytes
+from playful.synth.config import SynthConfig, parse_size
+from playful.train import EvalConfig, TrainConfig
 
 runner = CliRunner()
 
@@ -30,6 +37,58 @@ def test_every_option_of_every_command_is_explained():
             assert getattr(param, "help", None), f"play {name}: {param.name} has no help text"
     result = runner.invoke(app, ["synth", "--help"], env={"COLUMNS": "240"})
     assert "default: 320x240" in result.output and "frames/s" in result.output
+
+
+# What each command does to a flag's value before its config gets it; the other flags go in as they are.
+PARSED = {("synth", "size"): parse_size, ("synth", "env"): _names, ("ingest", "mask"): parse_mask,
+          ("shard", "shard_size"): parse_bytes, ("shard", "test_envs"): _names, ("demo", "methods"): _names,
+          ("experiment", "tasks"): _names, ("experiment", "test_envs"): _names}
+CONFIGS = {"synth": SynthConfig, "ingest": IngestConfig, "shard": ShardConfig, "verify": ShardConfig,
+           "train": TrainConfig, "eval": EvalConfig, "demo": DemoConfig, "experiment": ExperimentConfig}
+FIELDS = {("verify", "shards"): "out"}  # verify's default folder is the one play shard writes
+CLI_ONLY = {"quiet", "as_json"}  # flags of the command line alone, with no config field
+
+
+def test_every_default_is_read_from_its_config_field():
+    import inspect
+
+    import typer.main
+
+    checked = set()
+    for name, command in typer.main.get_command(app).commands.items():
+        made = inspect.signature(command.callback).parameters  # the Typer OptionInfo / ArgumentInfo of each
+        for param in command.params:
+            if param.required or param.name in CLI_ONLY:
+                continue
+            where = f"play {name} {param.opts[0]}"
+            source = getattr(made[param.name].default, "config_field", None)
+            assert source is not None, (f"{where}: its default {param.default!r} is written in cli.py; take it "
+                                        f"from {CONFIGS[name].__name__} with cli._option or cli._argument")
+            config, field_name = source
+            assert (config, field_name) == (CONFIGS[name], FIELDS.get((name, param.name), param.name)), where
+            field_default = config.__dataclass_fields__[field_name].default
+            parsed = PARSED.get((name, param.name), lambda value: value)(param.default)
+            assert parsed == field_default and type(parsed) is type(field_default), (where, parsed, field_default)
+            checked.add(name)
+    assert checked == set(CONFIGS)
+
+
+def test_errors_and_summaries_do_not_wrap_off_a_terminal(tmp_path):
+    # rich wrapped at 80 columns (or $COLUMNS) when stderr is not a terminal; a narrow COLUMNS shows none is used.
+    narrow = {"COLUMNS": "40"}
+    long = tmp_path / ("x" * 150)
+    missing = long / "missing"
+    result = runner.invoke(app, ["ingest", str(missing)], env=narrow)  # the app's own error
+    assert result.exit_code == 2 and f"error: {missing} does not exist; give a folder" in result.output
+    flag = "--" + "y" * 150
+    result = runner.invoke(app, ["synth", str(long), flag], env=narrow)  # a usage error, from Typer
+    assert result.exit_code == 2 and f"Error: No such option: {flag}\n" in result.output
+    result = runner.invoke(app, ["synth", str(long / "v"), "--recordings", "1", "--seconds", "1", "--env", "lab",
+                                 "--workers", "1"], env=narrow)
+    assert result.exit_code == 0, result.output
+    assert f"play synth -> {long / 'v'}\n" in result.output  # the summary's title
+    header = next(line for line in result.output.splitlines() if "recordings" in line)
+    assert all(col in header for col in ("frames", "video s", "wall s", "frames/s"))  # one row, not wrapped
 
 
 def test_synth_writes_a_run(tmp_path):
@@ -82,13 +141,17 @@ def test_ingest_runs_reports_and_fails_on_bad_files(tmp_path):
 
 def test_ingest_summary_counts_posed_frames_and_names_recordings_with_few():
     from playful.cli import _pose_lines
+    from playful.ingest.catalog import RecordingRow
 
-    rows = [{"status": "ok", "name": "a", "pose_source": "vo+imu", "frames_kept": 100, "poses_valid": 99},
+    common = {"id": "0", "source_files": ["x.MP4"], "env": "e", "task": "play", "settings": "{}",
+              "software_version": "t"}
+    rows = [RecordingRow.from_dict(common | r) for r in (
+            {"status": "ok", "name": "a", "pose_source": "vo+imu", "frames_kept": 100, "poses_valid": 99},
             {"status": "ok", "name": "b", "pose_source": "vo+imu", "frames_kept": 50, "poses_valid": 50,
              "warnings": ["b: the lens does not fit (epipolar error 3.1 px); check --calib"]},
             {"status": "ok", "name": "c", "pose_source": "vo", "frames_kept": 61, "poses_valid": 44},
             {"status": "ok", "name": "d", "pose_source": "none", "frames_kept": 10, "poses_valid": 0},
-            {"status": "failed", "name": "e", "error": "truncated"}]
+            {"status": "failed", "name": "e", "error": "truncated"})]
     assert _pose_lines(rows) == ["poses none: 1 recording, 10 frames without poses",
                                  "poses vo: 1 recording, 44 of 61 frames posed (72.1 %)",
                                  "poses vo+imu: 2 recordings, 149 of 150 frames posed (99.3 %)",
@@ -126,6 +189,7 @@ def test_ingest_vo_flags_reach_the_odometry(tmp_path):
     assert sources == {"--vo-imu": ["vo+imu"], "--no-vo-imu": ["vo"]}
 
 
+@pytest.mark.slow
 def test_shard_verify_inspect_from_the_command_line(synth_catalog, tmp_path):
     shards = tmp_path / "shards"
     result = runner.invoke(app, ["shard", str(synth_catalog), "--out", str(shards), "--val", "0.25",
@@ -135,7 +199,8 @@ def test_shard_verify_inspect_from_the_command_line(synth_catalog, tmp_path):
     result = runner.invoke(app, ["verify", str(shards)])
     assert result.exit_code == 0 and "ok" in result.output, result.output
     summary = json.loads(runner.invoke(app, ["inspect", str(shards), "--json"]).stdout)
-    assert summary["kind"] == "shards" and summary["splits"]["train"]["samples"] + summary["splits"]["val"]["samples"] == 160
+    splits = summary["splits"]
+    assert summary["kind"] == "shards" and splits["train"]["samples"] + splits["val"]["samples"] == 160
     catalog = json.loads(runner.invoke(app, ["inspect", str(synth_catalog), "--json"]).stdout)
     assert catalog["kind"] == "catalog" and catalog["frames"] == 160 and catalog["ok"] == 4
     assert 1.0 <= catalog["action"]["max_norm"] < 1.5  # run-max: the 98th percentile step has norm 1
@@ -152,6 +217,7 @@ def test_inspect_refuses_other_folders(tmp_path):
 
 
 
+@pytest.mark.slow
 def test_train_eval_and_their_errors(play_shards, tmp_path):
     run = tmp_path / "bc"
     args = ["train", str(play_shards), "--objective", "bc", "--out", str(run), "--steps", "2", "--batch-size", "8",
@@ -173,15 +239,17 @@ def test_train_eval_and_their_errors(play_shards, tmp_path):
     assert missing.exit_code == 2 and "policy.pt" in missing.output
 
 
+@pytest.mark.slow
 def test_train_val_every_and_init_reach_the_run(play_shards, tmp_path):
     wide = {"COLUMNS": "300"}
     base = ["train", str(play_shards), "--steps", "2", "--batch-size", "8", "--image-size", "64", "--workers", "0"]
-    result = runner.invoke(app, [*base, "--objective", "bc", "--out", str(tmp_path / "a"), "--val-every", "1"], env=wide)
+    result = runner.invoke(app, [*base, "--objective", "bc", "--out", str(tmp_path / "a"), "--val-every", "1"],
+                           env=wide)
     assert result.exit_code == 0, result.output
     rows = [json.loads(line) for line in (tmp_path / "a" / "metrics.jsonl").read_text().splitlines()]
     assert [r["step"] for r in rows if "val_mse" in r] == [1, 2]
-    other = runner.invoke(app, [*base, "--objective", "bc", "--out", str(tmp_path / "b"), "--init", str(tmp_path / "a")],
-                          env=wide)
+    other = runner.invoke(app, [*base, "--objective", "bc", "--out", str(tmp_path / "b"),
+                                "--init", str(tmp_path / "a")], env=wide)
     assert other.exit_code == 0, other.output
     assert "(5 convs, bc policy)" in json.loads((tmp_path / "b" / "config.json").read_text())["init"]
     bad = runner.invoke(app, [*base, "--objective", "ae", "--val-every", "5"], env=wide)

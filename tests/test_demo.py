@@ -11,10 +11,11 @@ import pytest
 
 from playful.demo import DemoConfig, demo
 
-TINY = dict(methods=("BC", "PLAY"), play_recordings=2, play_seconds=6, push_demos=3, test_demos=2, pretrain_steps=3, bc_steps=3,
-            batch_size=8, workers=0)
+TINY = dict(methods=("BC", "PLAY"), play_recordings=2, play_seconds=6, push_demos=3, test_demos=2, pretrain_steps=3,
+            bc_steps=3, batch_size=8, workers=0)
 
 
+@pytest.mark.slow
 def test_tiny_demo_writes_report_table_and_figures(tmp_path):
     stages = []
     result = demo(DemoConfig(out=tmp_path / "demo", **TINY), on_stage=stages.append)

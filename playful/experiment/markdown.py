@@ -3,23 +3,21 @@
 from __future__ import annotations
 
 from playful.experiment.arms import ABLATIONS, ARMS
+from playful.formatting import fixed
 
 __all__ = ["render"]
 
 VERDICT_MARK = {"reproduced": "**reproduced**", "not reproduced": "**not reproduced**",
                 "inconclusive": "inconclusive", "not run": "not run"}
+DIGITS = 4  # decimals of every MSE in report.md
 
 
-def _f(v, digits: int = 4) -> str:
-    return "—" if v is None else f"{v:.{digits}f}"
-
-
-def _ci(entry: dict, digits: int = 4) -> str:
+def _ci(entry: dict, digits: int = DIGITS) -> str:
     if "estimate" not in entry:
         return entry.get("unavailable") or _why_missing(entry)
     if entry.get("low") is None:
-        return f"{_f(entry['estimate'], digits)} (1 seed, no CI)"
-    return f"{_f(entry['estimate'], digits)} [{_f(entry['low'], digits)}, {_f(entry['high'], digits)}]"
+        return f"{fixed(entry['estimate'], digits)} (1 seed, no CI)"
+    return f"{fixed(entry['estimate'], digits)} [{fixed(entry['low'], digits)}, {fixed(entry['high'], digits)}]"
 
 
 def _why_missing(entry: dict) -> str:
@@ -73,8 +71,9 @@ def _headroom(results: dict) -> list[str]:
     lines = ["| task | oracle (true scene state) test MSE | mean action test MSE | BC train MSE | BC test MSE | "
              "BC test - train (gap) |", "| --- | --- | --- | --- | --- | --- |"]
     for task, h in results["headroom"].items():
-        oracle = h["oracle"].get("unavailable") or _f(h["oracle"].get("test_mse"))
-        lines.append(f"| {task} | {oracle} | {_f(h['mean_action']['test_mse'])} | {_ci(h.get('bc_train', {}))} | "
+        oracle = h["oracle"].get("unavailable") or fixed(h["oracle"].get("test_mse"), DIGITS)
+        mean = fixed(h["mean_action"]["test_mse"], DIGITS)
+        lines.append(f"| {task} | {oracle} | {mean} | {_ci(h.get('bc_train', {}))} | "
                      f"{_ci(h.get('bc_test', {}))} | {_ci(h.get('bc_gap', {}))} |")
     lines.append("")
     for task, h in results["headroom"].items():
@@ -95,7 +94,8 @@ def _probes(results: dict) -> list[str]:
              "| --- |" + " --- |" * len(probes)]
     for n in names:
         cells = [probes[t].get(n, {}) for t in probes]
-        lines.append(f"| {n} | " + " | ".join(c.get("unavailable") or _f(c.get("test_mse")) for c in cells) + " |")
+        lines.append(f"| {n} | " + " | ".join(c.get("unavailable") or fixed(c.get("test_mse"), DIGITS) for c in cells)
+                     + " |")
     return lines
 
 
@@ -104,7 +104,7 @@ def _weights(results: dict) -> list[str]:
     for key, moved in results["diagnostics"]["weight_change"].items():
         if "unavailable" in moved:
             continue
-        lines.append(f"| {key} | " + " | ".join(_f(moved.get(f"conv{k}"), 3) for k in range(1, 6)) + " |")
+        lines.append(f"| {key} | " + " | ".join(fixed(moved.get(f"conv{k}"), 3) for k in range(1, 6)) + " |")
     return lines
 
 

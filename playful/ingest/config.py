@@ -55,7 +55,8 @@ class IngestConfig:
         if self.poses not in POSE_CHOICES:
             raise ValueError(f"--poses {self.poses!r} is not valid; choose one of {', '.join(POSE_CHOICES)}")
         if self.action_norm not in NORM_CHOICES:
-            raise ValueError(f"--action-norm {self.action_norm!r} is not valid; choose one of {', '.join(NORM_CHOICES)}")
+            raise ValueError(f"--action-norm {self.action_norm!r} is not valid; "
+                             f"choose one of {', '.join(NORM_CHOICES)}")
         if not self.task or "/" in self.task:
             raise ValueError(f"--task needs a plain name, got {self.task!r}")
         if self.env is not None and (not self.env or "/" in self.env):
