@@ -64,7 +64,8 @@ def sample_json(recording: str, t: int, n: int, offset: int, context: bool) -> b
     valid = t < n - 1
     meta = {"key": sample_key(recording, t), "recording": recording, "recording_name": "GX010001",
             "env": "kitchen", "task": "play", "split": "train", "frame_index": t, "time": t / 10,
-            "pose": [0, 0, 0, 0, 0, 0, 1], "pose_valid": True, "pose_segment": None, "action": [0.1, 0.0, 0.2] if valid else None,
+            "pose": [0, 0, 0, 0, 0, 0, 1], "pose_valid": True, "pose_segment": None,
+            "action": [0.1, 0.0, 0.2] if valid else None,
             "raw_action": [0.01, 0.0, 0.02] if valid else None, "rot_delta": [0, 0, 0], "action_valid": valid,
             "gripper": 0.0, "partner": sample_key(recording, t + offset) if t + offset < n and not context else None,
             "offset": offset, "is_context": context}
@@ -138,7 +139,7 @@ def naive_pipeline(urls: list[str], decoder) -> wds.DataPipeline:
 
 
 def naive_decoder() -> tuple[object, str]:
-    """webdataset's "rgb8" (Pillow) as the issue asks; Pillow is not a project dependency, so without it
+    """webdataset's own "rgb8" decoder (Pillow); Pillow is not a project dependency, so without it
     the same naive pipeline decodes with OpenCV, a stricter baseline."""
     if importlib.util.find_spec("PIL") is not None:
         return "rgb8", "naive wds .decode('rgb8'):  "

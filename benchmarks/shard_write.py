@@ -35,7 +35,8 @@ def make_samples(n: int, jpeg_bytes: int, offset: int = 3, per_recording: int = 
         rec, t = f"{i // per_recording:016x}", i % per_recording
         partner = fmt.sample_key(rec, t + offset) if t + offset < per_recording and i + offset < n else None
         meta = {"key": fmt.sample_key(rec, t), "recording": rec, "recording_name": "GX010001", "env": "kitchen",
-                "task": "play", "split": "train", "frame_index": t, "time": t / 10, "pose_valid": True, "pose_segment": None,
+                "task": "play", "split": "train", "frame_index": t, "time": t / 10, "pose_valid": True,
+                "pose_segment": None,
                 "pose": [0.1 * t, 0.2, 0.3, 0.0, 0.0, 0.0, 1.0], "action": [0.1, -0.2, 0.3],
                 "raw_action": [0.01, -0.02, 0.03], "rot_delta": [0.001, 0.002, 0.003], "action_valid": True,
                 "gripper": 0.5, "partner": partner, "offset": offset, "is_context": False}

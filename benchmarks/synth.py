@@ -4,7 +4,7 @@
     python benchmarks/synth.py --demo-set      # also time the set `play demo` needs
 
 Prints frames/s of the full synth path (scene, motion, IMU, render, H.264, gpmd),
-of rendering alone and of encoding alone, and the ratios. The issue's target is
+of rendering alone and of encoding alone, and the ratios. The targets are
 >= 60 frames/s at 320x240 on 2 cores, and the demo set (10 min of play at 10 fps
 plus 150 push demonstrations) in under 180 s.
 """

@@ -1,6 +1,6 @@
 """Pretraining step time on the CPU: our ``objectives.BYOL`` against reference BYOLs from public libraries.
 
-Part ``reference`` (issue #6 target: our step time <= 1.0x the reference's) needs torchvision and
+Part ``reference`` (target: our step time <= 1.0x the reference's) needs torchvision and
 the reference libraries, which the product must not depend on, so it runs in a separate venv:
 
     python3.11 -m venv /work/venv-ref
@@ -36,7 +36,7 @@ of medians ours / reference (the target), the median of the paired per-step rati
 of the minimums. With 2 threads on a 2-core machine that other processes also use, a step can take
 4x its idle time; ``--threads 1`` gives steadier figures there.
 
-Part ``pipeline`` (issue #6 target: the full pipeline reaches >= 0.9x the images/s of the step alone
+Part ``pipeline`` (target: the full pipeline reaches >= 0.9x the images/s of the step alone
 on in-memory tensors, batch 64, 112 px) runs in the main venv:
 
     python benchmarks/train.py --part pipeline                  # temporal-byol, 3 rounds x 20 steps

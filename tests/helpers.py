@@ -2,11 +2,21 @@
 
 from __future__ import annotations
 
+import shutil
 from pathlib import Path
 
 import numpy as np
 
 from playful.geometry import pose_from_tq
+
+CATALOG_V1 = Path(__file__).parent / "fixtures" / "catalog-v1"  # made by the version 1 writers: see its README
+
+
+def v1_catalog(folder: Path) -> Path:
+    """A copy of CATALOG_V1 in ``folder``: even readers write into a catalog (its lock file)."""
+    copy = Path(folder) / "catalog-v1"
+    shutil.copytree(CATALOG_V1, copy)
+    return copy
 
 
 def read_tum(path) -> tuple[np.ndarray, np.ndarray]:

@@ -118,8 +118,8 @@ def write_chapter(path: Path, renderer: Renderer, episode: Episode, start: int, 
     t0 = episode.times[start]
     duration = (stop - start) / float(config.frame_rate)
     series = shift_series(episode_series(episode), t0, duration)
-    payloads = encode_payloads(series, duration=duration, payload_seconds=payload_seconds(config.frame_rate, config.imu_rate),
-                               device_name=DEVICE)
+    payloads = encode_payloads(series, duration=duration, device_name=DEVICE,
+                               payload_seconds=payload_seconds(config.frame_rate, config.imu_rate))
     tmp = path.with_name(path.name + ".partial")
     render_s = encode_s = 0.0
     with av.open(str(tmp), "w", format="mp4") as container:

@@ -125,8 +125,8 @@ def keep_freed_memory() -> bool:
 
     Every step builds a fresh batch of tens of MB and drops the last. By default glibc
     maps each such block anew and unmaps it on free, so every step page-faults its
-    batch in again: on 2 cores that cost the streamed BYOL step ~10% (145 -> 160
-    pairs/s at 112 px once memory is kept). The price is that the process keeps its
+    batch in again: on 2 cores that costs the streamed BYOL step at 112 px ~10% (145
+    pairs/s, against 160 with freed memory kept). The price is that the process keeps its
     peak heap until it exits, which a training run does anyway.
     """
     if sys.platform != "linux":

@@ -23,6 +23,7 @@ def test_scene_state_puts_objects_and_target_in_the_camera_frame():
     np.testing.assert_allclose(scene_state(truth, 0.0)[:3], [0, 0, 2])  # frame 0: the object at the camera's z
 
 
+@pytest.mark.slow
 def test_the_oracle_beats_the_mean_action_on_the_smoke_benchmark(smoke):
     from playful.experiment.diagnostics import mean_action
 
@@ -33,6 +34,7 @@ def test_the_oracle_beats_the_mean_action_on_the_smoke_benchmark(smoke):
     assert result.test_mse < 0.9 * mean_action(shards)["test_mse"]  # the true state says where to move
 
 
+@pytest.mark.slow
 def test_the_oracle_names_missing_truth(smoke, tmp_path):
     config, _ = smoke
     shards = config.out / "data" / "shards" / "stack"

@@ -24,6 +24,7 @@ def test_imagenet_encoder_holds_the_files_convs(tmp_path):
         imagenet_encoder(tmp_path / "wrong.pth", 3)
 
 
+@pytest.mark.slow
 def test_probes_of_a_pretrained_and_a_random_encoder_score_every_split(smoke):
     config, result = smoke
     shards = config.out / "data" / "shards" / "push"

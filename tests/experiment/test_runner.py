@@ -87,7 +87,7 @@ def test_sigkill_then_rerun_finishes_with_the_numbers_of_an_unbroken_run(smoke, 
     while time.monotonic() < deadline and not list(out.glob("runs/*/checkpoint.pt")):
         time.sleep(0.05)
     os.killpg(proc.pid, signal.SIGKILL)
-    proc.wait()
+    proc.wait(timeout=60)
     assert list(out.glob("runs/*/checkpoint.pt")) and not (out / "report.md").exists()
     subprocess.run(_cli(out, shards), check=True, timeout=300)
     results = json.loads((out / "results.json").read_text())

@@ -78,6 +78,7 @@ def test_karma_forward_acceleration_is_minus_y(gopro_dir):
     assert np.corrcoef(a_forward, z)[0, 1] > 0.9 and 0.8 < slope < 1.25
 
 
+@pytest.mark.slow
 def test_yaw_gyro_moves_the_image_sideways(gopro_dir):
     """HERO5 on a gimbal: image x-flow = -f * gyro_y (OpenCV), f > 0."""
     path = gopro_dir / "karma.mp4"

@@ -273,6 +273,7 @@ def test_random_bytes_raise_gpmf_error():
             decode_payloads([Payload(0.0, 1.0, data)], source="random")
 
 
+@pytest.mark.slow
 def test_fuzzed_payloads_only_raise_gpmf_error(raw_payloads):
     rng = np.random.default_rng(7)
     seeds = [bytearray(raw_payloads[n]) for n in ("karma", "hero6", "hero6+ble", "Fusion")]

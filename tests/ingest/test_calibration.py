@@ -20,11 +20,13 @@ from playful.synth.scene import Intrinsics
 # The shape of a gyroflow lens profile (gyroflow/lens_profiles, e.g. GoPro HERO8 Wide 4:3), values made up.
 GYROFLOW = {
     "name": "GoPro_HERO8 Black_Wide_4by3", "note": "", "calibrated_by": "test", "camera_brand": "GoPro",
-    "camera_model": "HERO8 Black", "lens_model": "Wide", "camera_setting": "", "calib_dimension": {"w": 4000, "h": 3000},
+    "camera_model": "HERO8 Black", "lens_model": "Wide", "camera_setting": "",
+    "calib_dimension": {"w": 4000, "h": 3000},
     "orig_dimension": {"w": 4000, "h": 3000}, "output_dimension": {"w": 4000, "h": 3000}, "frame_readout_time": 15.0,
     "gyro_lpf": None, "input_horizontal_stretch": 1.0, "input_vertical_stretch": 1.0, "num_images": 12,
     "fps": 29.97, "crop": None, "official": False, "asymmetrical": False,
-    "fisheye_params": {"RMS_error": 0.5, "camera_matrix": [[1880.0, 0.0, 2010.0], [0.0, 1875.0, 1498.0], [0.0, 0.0, 1.0]],
+    "fisheye_params": {"RMS_error": 0.5,
+                       "camera_matrix": [[1880.0, 0.0, 2010.0], [0.0, 1875.0, 1498.0], [0.0, 0.0, 1.0]],
                        "distortion_coeffs": [0.04, 0.02, -0.01, 0.003], "radial_distortion_limit": None},
     "identifier": "", "calibrator_version": "1.5.4", "date": "2023-01-01", "compatible_settings": [],
     "sync_settings": None, "distortion_model": "opencv_fisheye", "digital_lens": None, "digital_lens_params": None,

@@ -172,6 +172,7 @@ def test_chapters_join_on_one_timeline(chapters):
     assert (stats.decoded + stats.skipped, stats.kept, stats.lost, stats.errors) == (20, 10, 0, [])
 
 
+@pytest.mark.slow
 def test_gopro_files(gopro_dir):
     karma, heromode = gopro_dir / "karma.mp4", gopro_dir / "max-heromode.mp4"
     info = probe([heromode])

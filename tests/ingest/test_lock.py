@@ -56,11 +56,12 @@ def test_a_second_writer_is_refused_naming_the_holder_and_the_lock_dies_with_it(
         with catalog_lock(tmp_path, wait=False):
             pass
     holder.kill()
-    holder.wait()
+    holder.wait(timeout=60)
     with catalog_lock(tmp_path, wait=False):  # the OS released the killed holder's lock: nothing to clean
         pass
 
 
+@pytest.mark.slow
 def test_no_wait_exits_2_naming_the_pid(videos, tmp_path):
     out = tmp_path / "cat"
     out.mkdir()
@@ -72,6 +73,7 @@ def test_no_wait_exits_2_naming_the_pid(videos, tmp_path):
     assert not (out / cat.STATE_DIR).exists(), "nothing was written"
 
 
+@pytest.mark.slow
 def test_a_second_ingest_waits_with_a_message_then_finds_the_work_done(videos, tmp_path):
     out = tmp_path / "cat"
     out.mkdir()
@@ -87,7 +89,7 @@ def test_a_second_ingest_waits_with_a_message_then_finds_the_work_done(videos, t
 
 @pytest.mark.slow
 def test_two_ingests_at_once_both_end_with_the_complete_catalog(videos, tmp_path):
-    subprocess.run(ingest_command(videos, tmp_path / "reference"), check=True)
+    subprocess.run(ingest_command(videos, tmp_path / "reference"), check=True, timeout=600)
     out = tmp_path / "cat"
     first = subprocess.Popen(ingest_command(videos, out), stderr=subprocess.PIPE, text=True)
     deadline = time.monotonic() + 60
@@ -98,7 +100,7 @@ def test_two_ingests_at_once_both_end_with_the_complete_catalog(videos, tmp_path
     assert first.wait(timeout=300) == 0, first.stderr.read()
     assert second.wait(timeout=300) == 0, second.stderr.read()
     assert catalog_content(out) == catalog_content(tmp_path / "reference")
-    assert all(r["status"] == "ok" for r in cat.read_recordings(out).to_pylist())
+    assert all(r.ok for r in cat.read_recordings(out))
     assert not list(out.rglob(f"*{PARTIAL}*"))
 
 

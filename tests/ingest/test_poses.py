@@ -152,7 +152,7 @@ def test_find_sidecar_precedence_and_absence(tmp_path):
 def test_pose_source_registry(tmp_path):
     videos = [tmp_path / "GX010001.MP4"]
     assert set(POSE_SOURCES) == {"auto", "sidecar", "none", "vo"}
-    # without a sidecar, auto falls back to visual odometry (issue 4)
+    # without a sidecar, auto falls back to visual odometry
     assert resolve_pose_source("auto", videos) == PoseSource("vo") == resolve_pose_source("vo", videos)
     assert resolve_pose_source("vo", videos).label == "vo"
     assert isinstance(poses_for("auto", videos), VOPoses)

@@ -18,7 +18,8 @@ def room_scene(cube=(2.1, 2.3), can=(2.3, 2.6), target=(1.8, 2.7), cube_yaw=0.3)
     table = Primitive("table", "box", (0.6, 0.4, TABLE_TOP / 2), GREY, translation_pose(2.0, 2.5, TABLE_TOP / 2))
     shelf = Primitive("shelf", "box", (0.4, 0.2, 0.9), GREY, translation_pose(5.0, 4.4, 0.9))
     rug = Primitive("rug", "disk", (0.8, 0.8, 0.0), GREY, translation_pose(4.0, 1.5, 0.005))
-    objects = (Primitive("cube", "box", (0.03, 0.03, 0.03), GREY, translation_pose(*cube, TABLE_TOP + 0.03, cube_yaw), True),
+    objects = (Primitive("cube", "box", (0.03, 0.03, 0.03), GREY,
+                         translation_pose(*cube, TABLE_TOP + 0.03, cube_yaw), True),
                Primitive("can", "cylinder", (0.035, 0.035, 0.06), GREY, translation_pose(*can, TABLE_TOP + 0.06), True))
     disk = Primitive("target", "disk", (0.06, 0.06, 0.0), GREY, translation_pose(*target, TABLE_TOP + 0.001))
     return Scene("test", (6.0, 5.0, 2.8), GREY, (GREY,) * 4, GREY, (table, shelf, rug), objects, disk)

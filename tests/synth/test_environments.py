@@ -58,7 +58,7 @@ def test_unknown_names_map_to_their_own_stable_procedural_style():
     code = ("import numpy as np; from playful.synth.environments import make_scene; "
             "print(make_scene('attic-42', 'play', np.random.default_rng(1)).room)")
     runs = {subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True,
-                           env={"PYTHONHASHSEED": str(h), "PATH": ""}).stdout for h in (1, 2)}
+                           env={"PYTHONHASHSEED": str(h), "PATH": ""}, timeout=300).stdout for h in (1, 2)}
     assert runs == {f"{scene('attic-42', 'play', 1).room}\n"}
     with pytest.raises(ValueError, match="kind"):
         make_scene("kitchen", "juggle", np.random.default_rng(0))
@@ -154,6 +154,7 @@ def colour_signature(env: str, seed: int) -> np.ndarray:
     return hist / hist.sum()
 
 
+@pytest.mark.slow
 def test_environments_look_more_alike_within_a_style_than_across_styles():
     sig = {(env, seed): colour_signature(env, seed) for env in ENVS for seed in (0, 1)}
     within = [np.abs(sig[e, 0] - sig[e, 1]).sum() for e in ENVS]

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import time
 
 import numpy as np
 import pytest
@@ -38,13 +37,8 @@ def test_play_episode_layout_and_determinism():
     assert np.abs(ep.T_wc - other.T_wc).max() > 0.5
 
 
-def test_generation_speed():
-    scene = room_scene()
-    t0 = time.perf_counter()
-    ep = make_episode(scene, "play", seconds=600.0, fps=10.0, rng=np.random.default_rng(0))
-    play_s = time.perf_counter() - t0
-    t0 = time.perf_counter()
-    make_episode(scene, "push", seconds=10.0, fps=10.0, rng=np.random.default_rng(0))
-    push_s = time.perf_counter() - t0
+def test_a_ten_minute_play_episode_has_every_frame_and_imu_sample():
+    # Its cost is part of benchmarks/synth.py's full synth path; a test only checks the sizes.
+    ep = make_episode(room_scene(), "play", seconds=600.0, fps=10.0, rng=np.random.default_rng(0))
     assert len(ep.times) == 6000 and len(ep.imu_times) == 120000
-    assert play_s < 2.0 and push_s < 0.2, (play_s, push_s)
+    assert np.all(np.isfinite(ep.T_wc[:, :3, 3]))

@@ -93,6 +93,7 @@ def visible_markers(markers, T_wc, intr, min_side=20.0):
             yield uv
 
 
+@pytest.mark.slow
 def test_marker_corners_in_the_video_are_where_the_written_truth_puts_them(tmp_path):
     """Decoded pixels vs the TUM pose, intrinsics JSON and marker corners on disk: all within 1 px."""
     synth(SynthConfig(out=tmp_path, recordings=1, seconds=10, fps=FPS, env=("kitchen",), seed=1))
@@ -178,6 +179,7 @@ def test_chapters_share_one_timeline(tmp_path):
     assert angle_deg(cori.T @ (T[0, :3, :3].T @ T[10, :3, :3])) < 0.02  # orientation since capture start
 
 
+@pytest.mark.slow
 def test_same_seed_same_bytes_other_seed_other_world(tmp_path):
     def run(name, seed):
         synth(SynthConfig(out=tmp_path / name, recordings=2, seconds=1.0, env=("garage", "lab"), seed=seed))
@@ -192,6 +194,7 @@ def test_same_seed_same_bytes_other_seed_other_world(tmp_path):
     assert all(a[k] != c[k] for k in tum)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("kind, codec, fisheye", [("push", "hevc", False), ("stack", "h264", True)])
 def test_task_kinds_codecs_and_fisheye(tmp_path, kind, codec, fisheye):
     synth(SynthConfig(out=tmp_path, kind=kind, recordings=1, seconds=8, fps=FPS, codec=codec,
@@ -222,6 +225,7 @@ def test_task_kinds_codecs_and_fisheye(tmp_path, kind, codec, fisheye):
     assert len(gyro.times) == n * 200 // FPS and np.allclose(gyro.times, np.arange(len(gyro.times)) / 200, atol=1e-6)
 
 
+@pytest.mark.slow
 def test_ntsc_frame_rate_keeps_frame_and_whole_payload_times_exact(tmp_path):
     synth(SynthConfig(out=tmp_path, recordings=1, seconds=6.0, fps=30000 / 1001, env=("lab",)))
     path = tmp_path / "lab" / "GX010001.MP4"

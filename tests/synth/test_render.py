@@ -229,6 +229,7 @@ def test_fisheye_pixels_outside_the_model_are_black():
     assert (img[~valid] == 0).all() and (img[valid].max(axis=1) > 0).all()
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("name", ["pinhole", "fisheye"])
 def test_culling_never_cuts_a_solid(name, monkeypatch):
     """The screen rectangles only save work: intersecting every solid everywhere gives the same image."""

@@ -34,7 +34,8 @@ def test_push_slides_the_object_onto_the_target(i):
     pos = ep.object_poses[:, 0, :3, 3]
     np.testing.assert_allclose(pos[-1, :2], goal[:2], atol=1e-9)
     np.testing.assert_allclose(pos[:, 2], p0[2], atol=1e-12)  # slides on the surface
-    np.testing.assert_array_equal(ep.object_poses[:, 1], np.broadcast_to(scene.objects[1].pose_matrix, (len(pos), 4, 4)))
+    still = np.broadcast_to(scene.objects[1].pose_matrix, (len(pos), 4, 4))
+    np.testing.assert_array_equal(ep.object_poses[:, 1], still)
     push = frames(ep, "push")
     before = np.arange(push[0])
     np.testing.assert_allclose(pos[before], np.broadcast_to(p0, (len(before), 3)), atol=1e-12)

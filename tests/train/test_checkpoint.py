@@ -53,6 +53,7 @@ def test_imagenet_init_fills_the_pretraining_encoder(alexnet_file, tmp_path, obj
             assert a.keys() == b.keys() and all(torch.equal(a[k], b[k]) for k in a)
 
 
+@pytest.mark.slow
 def test_play_i_run_records_its_init_and_starts_from_the_file(play_shards, alexnet_file, tmp_path):
     path, state = alexnet_file
     out = tmp_path / "play-i"
@@ -89,6 +90,7 @@ def save_encoder(folder, layers: int, seed: int = 7) -> dict:
     return state
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("objective", PRETRAINING)
 def test_pretraining_continues_from_an_encoder_of_as_many_layers(tmp_path, objective):
     state = save_encoder(tmp_path / "pre", 4)
@@ -125,6 +127,7 @@ def test_bc_starts_from_another_policy_convs_but_a_fresh_head(tmp_path):
             assert torch.equal(own[key], scratch.state_dict()[key]) and not torch.equal(own[key], source[key])
 
 
+@pytest.mark.slow
 def test_bc_other_run_copies_the_convs_of_a_trained_bc_run(play_shards, tmp_path):
     tiny = dict(shards=play_shards, objective="bc", batch_size=8, image_size=64, workers=0, shuffle=50)
     train(TrainConfig(out=tmp_path / "stack", steps=2, **tiny))
@@ -223,6 +226,7 @@ def test_a_flipped_byte_in_the_weights_is_refused_naming_the_file(play_shards, r
         build("bc", str(run), tmp_path)
 
 
+@pytest.mark.slow
 def test_a_nan_checkpoint_is_named_as_the_file_not_the_learning_rate(play_shards, run, tmp_path):
     resave(run / ckpt.CHECKPOINT, lambda s: s["model"].update({k: torch.full_like(v, float("nan"))
                                                               for k, v in s["model"].items() if v.is_floating_point()}))
@@ -244,6 +248,7 @@ def test_weights_holding_nan_are_not_saved(tmp_path):
     assert list(tmp_path.iterdir()) == []
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("step", ["three", 2.5, None, True, -1])
 def test_a_checkpoint_step_that_is_not_a_whole_number_is_named(play_shards, run, step):
     resave(run / ckpt.CHECKPOINT, lambda s: s.update(step=step))

@@ -13,6 +13,8 @@ import torch.multiprocessing as mp
 
 from playful.train import TrainConfig
 
+pytestmark = pytest.mark.slow  # three two-rank runs
+
 
 def _free_port() -> int:
     with socket.socket() as s:

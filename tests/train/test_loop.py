@@ -18,6 +18,7 @@ def tiny(shards, out, **kw) -> TrainConfig:
     return TrainConfig(shards=shards, out=out, **{**TINY, **kw})
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("objective", ["temporal-byol", "instance-byol", "ae", "vae", "bc"])
 def test_every_objective_trains_and_writes_its_run(play_shards, tmp_path, objective):
     out = tmp_path / objective
@@ -38,6 +39,7 @@ def test_every_objective_trains_and_writes_its_run(play_shards, tmp_path, object
     assert load_state_file(out / CHECKPOINT, "checkpoint")["step"] == 4
 
 
+@pytest.mark.slow
 def test_pretraining_changes_weights_and_bc_copies_them(play_shards, tmp_path):
     pre = tmp_path / "pre"
     train(tiny(play_shards, pre, objective="temporal-byol"))
@@ -52,6 +54,7 @@ def test_pretraining_changes_weights_and_bc_copies_them(play_shards, tmp_path):
     assert scratch.init == "scratch"
 
 
+@pytest.mark.slow
 def test_resumed_run_ends_with_the_weights_of_an_uninterrupted_one(play_shards, tmp_path):
     whole = tmp_path / "whole"
     train(tiny(play_shards, whole, objective="temporal-byol", steps=6, checkpoint_every=3))
@@ -77,6 +80,7 @@ def test_resumed_run_ends_with_the_weights_of_an_uninterrupted_one(play_shards, 
     assert steps == [1, 2, 3, 4, 5, 6]  # the lost step 4 was logged, dropped on resume, and logged again
 
 
+@pytest.mark.slow
 def test_same_seed_same_weights_other_seed_other_weights(play_shards, tmp_path):
     runs = {}
     for name, seed in (("a", 0), ("b", 0), ("c", 1)):
@@ -85,6 +89,7 @@ def test_same_seed_same_weights_other_seed_other_weights(play_shards, tmp_path):
     assert torch.equal(runs["a"], runs["b"]) and not torch.equal(runs["a"], runs["c"])
 
 
+@pytest.mark.slow
 def test_existing_run_is_refused_without_resume_or_overwrite(play_shards, tmp_path):
     out = tmp_path / "run"
     train(tiny(play_shards, out, objective="ae", steps=1))
@@ -93,6 +98,7 @@ def test_existing_run_is_refused_without_resume_or_overwrite(play_shards, tmp_pa
     train(tiny(play_shards, out, objective="ae", steps=1, overwrite=True))
 
 
+@pytest.mark.slow
 def test_resume_with_other_options_names_the_checkpoint_and_the_option(play_shards, tmp_path):
     out = tmp_path / "run"
     train(tiny(play_shards, out, objective="ae", steps=2))
@@ -102,6 +108,7 @@ def test_resume_with_other_options_names_the_checkpoint_and_the_option(play_shar
         train(tiny(play_shards, out, objective="ae", steps=3, batch_size=4, resume=True))
 
 
+@pytest.mark.slow
 def test_corrupt_checkpoint_is_named(play_shards, tmp_path):
     out = tmp_path / "run"
     train(tiny(play_shards, out, objective="ae", steps=2))
@@ -145,6 +152,7 @@ def metrics(out) -> list[dict]:
     return [json.loads(line) for line in (out / "metrics.jsonl").read_text().splitlines()]
 
 
+@pytest.mark.slow
 def test_bc_val_curve_is_logged_every_n_steps_and_at_the_last(play_shards, tmp_path):
     from playful.train.evaluation import load_policy_model, split_mse
 
@@ -165,6 +173,7 @@ def test_bc_val_curve_is_logged_every_n_steps_and_at_the_last(play_shards, tmp_p
     assert rows[0]["val_mse"] > 0 and rows[0]["val_mse"] != rows[-1]["val_mse"]  # the curve moves as BC trains
 
 
+@pytest.mark.slow
 def test_validation_changes_neither_the_weights_nor_resume(play_shards, tmp_path):
     plain = tmp_path / "plain"
     train(tiny(play_shards, plain, objective="bc", steps=6, checkpoint_every=3))
@@ -188,6 +197,7 @@ def test_validation_changes_neither_the_weights_nor_resume(play_shards, tmp_path
     assert [r["loss"] for r in metrics(cut)] == [r["loss"] for r in metrics(plain)]
 
 
+@pytest.mark.slow
 def test_shards_without_a_val_split_warn_once_and_train(synth_catalog, tmp_path, caplog):
     from tests.helpers import build_shards
 

@@ -76,6 +76,7 @@ def test_update_target_moves_target_towards_online_by_one_minus_tau():
     assert torch.allclose(target, 0.9 * before + 0.1 * online)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("variational", [False, True])
 def test_autoencoders_reconstruct_64px_and_train(variational):
     torch.manual_seed(0)
@@ -100,7 +101,8 @@ def test_bc_loss_is_mse_plus_weighted_direction():
         pred = model.policy(identity_views(batch["image"])[0])
         loss, metrics = model(batch, identity_views)
     mse = (pred - batch["action"]).square().mean()
-    cos = torch.nn.functional.cosine_similarity(pred[[0, 2]], batch["action"][[0, 2]])  # the still step has no direction
+    # the still step has no direction
+    cos = torch.nn.functional.cosine_similarity(pred[[0, 2]], batch["action"][[0, 2]])
     assert torch.allclose(metrics["mse"], mse, atol=1e-6)
     assert torch.allclose(loss, mse + 0.5 * (1 - cos).mean(), atol=1e-6)
 
@@ -110,7 +112,8 @@ def test_bc_targets_follow_the_content_map_and_standardisation():
     actions = torch.tensor([[3.0, 1.0, 4.0]])
     flip = torch.tensor([[[-1.0, 0.0], [0.0, 1.0]]])
     assert torch.allclose(model.targets(actions), torch.tensor([[1.0, 1.0, 1.0]]))
-    assert torch.allclose(model.targets(actions, flip), torch.tensor([[-2.0, 1.0, 1.0]]))  # x negated, then standardised
+    # x negated, then standardised
+    assert torch.allclose(model.targets(actions, flip), torch.tensor([[-2.0, 1.0, 1.0]]))
 
 
 def test_registry_names_views_and_errors():

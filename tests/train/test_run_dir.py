@@ -31,6 +31,7 @@ def stop_at_first_step(info):
     raise Stopped
 
 
+@pytest.mark.slow
 def test_temporary_files_of_a_killed_save_are_removed_on_the_next_start(play_shards, tmp_path):
     out = tmp_path / "run"
     train(tiny(play_shards, out))
@@ -49,6 +50,7 @@ def test_temporary_files_of_a_killed_save_are_removed_on_the_next_start(play_sha
     assert not (fresh / f".{POLICY}.tmp-7").exists() and (fresh / POLICY).exists()
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("log_every", [1, 10])  # 10: the run stopped with config.json alone
 @pytest.mark.parametrize("resume", [False, True])
 def test_a_run_that_stopped_before_its_first_checkpoint_is_run_again_without_overwrite(play_shards, tmp_path,
@@ -102,6 +104,7 @@ def test_overwrite_refuses_a_folder_of_other_files_named_like_run_files(play_sha
     assert tree(out) == before
 
 
+@pytest.mark.slow
 def test_overwrite_replaces_a_run_folder_but_not_one_holding_other_files(play_shards, tmp_path):
     out = tmp_path / "run"
     train(tiny(play_shards, out))
