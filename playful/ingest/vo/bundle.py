@@ -29,6 +29,8 @@ slowly on these problems.
 
 from __future__ import annotations
 
+from typing import NamedTuple
+
 import numpy as np
 
 from playful.ingest.vo import compiled as _compiled
@@ -74,61 +76,26 @@ def bundle_adjust(R: np.ndarray, C: np.ndarray, X: np.ndarray, cam: np.ndarray, 
     if k and np.bincount(cam * m + pt, minlength=n * m).max() > 1:
         raise ValueError("bundle adjustment: a camera observes a point more than once")
     R, C, X = (np.ascontiguousarray(a, np.float64) for a in (R, C, X))
-    fi = np.flatnonzero(free)
-    slot = np.full(n, -1)
-    slot[fi] = np.arange(len(fi))
-    nf = len(fi)
-    cs = slot[cam]  # pose slot of each observation (-1: fixed)
-    # the dense (6 nf, 3 m) pose-point coupling, its columns in ``order``, and the bands of the
-    # Schur product (``_bands``); in a short window every pose pair shares points
-    ho = np.flatnonzero(cs >= 0)
-    if nf < BAND_MIN_POSES:
-        col, order, bands = np.arange(m), np.arange(m), [(0, 6 * nf, 0, 3 * m)]
-    else:
-        col, order, bands = _bands(cs[ho], pt[ho], nf, m)
+    lay = _layout(cam, pt, free, n, m)
     use = _compiled.kernels() if compiled is None else (_compiled.kernels(required=True) if compiled else None)
-    blocks = (_CompiledBlocks(use, cam, pt, obs, normals, along, f, huber_px, cs, col, nf, m) if use is not None
-              else _NumpyBlocks(cam, pt, obs, normals, along, f, huber_px, cs, ho, col, nf, m))
-
-    def moved(step):
-        """The poses and points after ``step`` (free poses' rotation vectors, minus their centres'
-        steps, the points'): the centre's Jacobian is then the point's, and every block is a block of
-        one product (``_NumpyBlocks.linearise``)."""
-        w, c = step[:3 * nf].reshape(nf, 3), step[3 * nf:6 * nf].reshape(nf, 3)
-        Rn, Cn = R.copy(), C.copy()
-        Rn[fi] = R[fi] @ rotvec_to_matrix(w)
-        Cn[fi] = C[fi] - c
-        return Rn, Cn, X + step[6 * nf:].reshape(m, 3)
+    blocks = (_CompiledBlocks(use, cam, pt, obs, normals, along, f, huber_px, lay.cs, lay.col, lay.nf, m)
+              if use is not None
+              else _NumpyBlocks(cam, pt, obs, normals, along, f, huber_px, lay.cs, lay.ho, lay.col, lay.nf, m))
 
     # Levenberg-Marquardt, iteratively reweighted for Huber; the points are eliminated (Schur
     # complement, 3x3 blocks), leaving a dense system of the free poses' 6 parameters each.
     # Each accepted step moves R, C, X, so the parameters are always zero where the system is formed
     c0, point = blocks.evaluate(R, C, X)
     lam = 1e-3
-    bi = (6 * np.arange(nf)[:, None, None] + np.arange(6)[None, :, None]).repeat(6, axis=2)
     for _ in range(iterations):
-        U, gp, V, gl, Wd = blocks.linearise(point)
-        dU = np.einsum("nii->ni", U)
+        system = blocks.linearise(point)
         improved = False
         for _ in range(6):
-            Vi, WVi = blocks.coupling_times_inverse(V, lam)
-            S = np.zeros((6 * nf, 6 * nf))
-            for r0, r1, q0, q1 in bands:  # (dsyrk on W chol(V^-1) was no faster, nor a Cholesky solve below)
-                S[r0:r1, r0:r1] -= WVi[r0:r1, q0:q1] @ Wd[r0:r1, q0:q1].T
-            S[bi, np.transpose(bi, (0, 2, 1))] += U + (lam * np.maximum(dU, 1e-9))[:, :, None] * np.eye(6) \
-                + 1e-9 * np.eye(6)
-            rhs = -gp.ravel() + WVi @ gl[order].ravel()
-            try:
-                dp = np.linalg.solve(S, rhs)
-            except np.linalg.LinAlgError:
+            step = _damped_step(blocks, system, lam, lay, m)
+            if step is None:
                 lam *= 10
                 continue
-            dl = np.einsum("mij,mj->mi", Vi, -gl - (Wd.T @ dp).reshape(m, 3)[col])
-            step = np.concatenate([dp.reshape(nf, 6)[:, :3].ravel(), dp.reshape(nf, 6)[:, 3:].ravel(), dl.ravel()])
-            if not np.isfinite(step).all():
-                lam *= 10
-                continue
-            moved_to = moved(step)
+            moved_to = _moved(R, C, X, lay, step)
             c1, point1 = blocks.evaluate(*moved_to)
             if c1 < c0:
                 (R, C, X), point, improved = moved_to, point1, True  # re-linearised here
@@ -140,6 +107,69 @@ def bundle_adjust(R: np.ndarray, C: np.ndarray, X: np.ndarray, cam: np.ndarray, 
         if not improved or rel < 1e-4:
             break
     return R, C, X, blocks.error(point)
+
+
+class _Layout(NamedTuple):
+    """Where the free poses sit in the reduced system, and how its Schur product is banded."""
+
+    fi: np.ndarray  # (nf,) indices of the free poses
+    nf: int
+    cs: np.ndarray  # (k,) pose slot of each observation (-1: fixed)
+    ho: np.ndarray  # observations of free poses
+    col: np.ndarray  # (m,) each point's column in the coupling
+    order: np.ndarray  # the points in column order
+    bands: list  # (r0, r1, q0, q1) blocks of the Schur product that can be non-zero
+    bi: np.ndarray  # (nf, 6, 6) row indices of each free pose's diagonal block
+
+
+def _layout(cam: np.ndarray, pt: np.ndarray, free: np.ndarray, n: int, m: int) -> _Layout:
+    fi = np.flatnonzero(free)
+    slot = np.full(n, -1)
+    slot[fi] = np.arange(len(fi))
+    nf = len(fi)
+    cs = slot[cam]
+    # the dense (6 nf, 3 m) pose-point coupling, its columns in ``order``, and the bands of the
+    # Schur product (``_bands``); in a short window every pose pair shares points
+    ho = np.flatnonzero(cs >= 0)
+    if nf < BAND_MIN_POSES:
+        col, order, bands = np.arange(m), np.arange(m), [(0, 6 * nf, 0, 3 * m)]
+    else:
+        col, order, bands = _bands(cs[ho], pt[ho], nf, m)
+    bi = (6 * np.arange(nf)[:, None, None] + np.arange(6)[None, :, None]).repeat(6, axis=2)
+    return _Layout(fi, nf, cs, ho, col, order, bands, bi)
+
+
+def _damped_step(blocks, system: tuple, lam: float, lay: _Layout, m: int) -> np.ndarray | None:
+    """The step of the damped, point-eliminated normal equations; None where it cannot be solved."""
+    U, gp, V, gl, Wd = system
+    nf = lay.nf
+    dU = np.einsum("nii->ni", U)
+    Vi, WVi = blocks.coupling_times_inverse(V, lam)
+    S = np.zeros((6 * nf, 6 * nf))
+    for r0, r1, q0, q1 in lay.bands:  # (a dsyrk on W chol(V^-1) is no faster, nor a Cholesky solve)
+        S[r0:r1, r0:r1] -= WVi[r0:r1, q0:q1] @ Wd[r0:r1, q0:q1].T
+    S[lay.bi, np.transpose(lay.bi, (0, 2, 1))] += U + (lam * np.maximum(dU, 1e-9))[:, :, None] * np.eye(6) \
+        + 1e-9 * np.eye(6)
+    rhs = -gp.ravel() + WVi @ gl[lay.order].ravel()
+    try:
+        dp = np.linalg.solve(S, rhs)
+    except np.linalg.LinAlgError:
+        return None
+    dl = np.einsum("mij,mj->mi", Vi, -gl - (Wd.T @ dp).reshape(m, 3)[lay.col])
+    step = np.concatenate([dp.reshape(nf, 6)[:, :3].ravel(), dp.reshape(nf, 6)[:, 3:].ravel(), dl.ravel()])
+    return step if np.isfinite(step).all() else None
+
+
+def _moved(R: np.ndarray, C: np.ndarray, X: np.ndarray, lay: _Layout, step: np.ndarray) -> tuple:
+    """The poses and points after ``step`` (free poses' rotation vectors, minus their centres'
+    steps, the points'): the centre's Jacobian is then the point's, and every block is a block of
+    one product (``_NumpyBlocks.linearise``)."""
+    nf, fi, m = lay.nf, lay.fi, len(X)
+    w, c = step[:3 * nf].reshape(nf, 3), step[3 * nf:6 * nf].reshape(nf, 3)
+    Rn, Cn = R.copy(), C.copy()
+    Rn[fi] = R[fi] @ rotvec_to_matrix(w)
+    Cn[fi] = C[fi] - c
+    return Rn, Cn, X + step[6 * nf:].reshape(m, 3)
 
 
 class _NumpyBlocks:

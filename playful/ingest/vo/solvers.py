@@ -142,6 +142,27 @@ def centre_known_rotation(R_wc, X, x, thr: float, seed: int = 0, compiled: bool 
             np.ascontiguousarray(Y), np.ascontiguousarray(x, np.float64), np.ascontiguousarray(pairs), float(thr),
             inl, c)
         return (R_wc @ c if ok else None), inl
+    N, g = _centre_equations(Y, x)
+    best_inl = _best_pair_inliers(N, g, Y, x, pairs, thr)
+    if best_inl.sum() < 3:
+        return None, best_inl
+    c = _solve_centre(N, g, best_inl)
+    for _ in range(3):  # reweight by 1/depth: algebraic -> reprojection error
+        r, z = _centre_residual(Y, x, c)
+        inl = r < thr
+        if inl.sum() < 3:
+            return None, inl
+        c = _solve_centre(N, g, inl, 1.0 / np.maximum(z[inl], 1e-6) ** 2)
+    inl = _centre_residual(Y, x, c)[0] < thr
+    return R_wc @ c, inl
+
+
+_EPS3 = 1e-12 * np.eye(3)
+
+
+def _centre_equations(Y: np.ndarray, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Each point's (3, 3) normal matrix and (3,) right-hand side of c x (Y - c) = 0."""
+    n = len(Y)
     u, v = x[:, 0], x[:, 1]
     # rows [1, 0, -u] and [0, 1, -v]; right-hand sides Y0 - u Y2 and Y1 - v Y2
     b0, b1 = Y[:, 0] - u * Y[:, 2], Y[:, 1] - v * Y[:, 2]
@@ -150,39 +171,33 @@ def centre_known_rotation(R_wc, X, x, thr: float, seed: int = 0, compiled: bool 
     N[:, 0, 2] = N[:, 2, 0] = -u
     N[:, 1, 2] = N[:, 2, 1] = -v
     N[:, 2, 2] = u * u + v * v
-    g = np.stack([b0, b1, -u * b0 - v * b1], axis=1)
-    eps = 1e-12 * np.eye(3)
+    return N, np.stack([b0, b1, -u * b0 - v * b1], axis=1)
 
-    def solve(sel, w2=None):
-        if w2 is None:
-            return np.linalg.solve(N[sel].sum(0) + eps, g[sel].sum(0))
-        return np.linalg.solve(np.einsum("n,nij->ij", w2, N[sel]) + eps, w2 @ g[sel])
 
-    def residual(c):
-        Z = Y - c
-        with np.errstate(divide="ignore", invalid="ignore"):
-            d = Z[:, :2] / Z[:, 2:3] - x
-        r = np.sqrt(d[:, 0] ** 2 + d[:, 1] ** 2)
-        return np.where(Z[:, 2] > 0, r, np.inf), Z[:, 2]
-
-    # all hypotheses at once: two points, four equations, normal equations of 3 unknowns
-    cs = np.linalg.solve(N[pairs[:, 0]] + N[pairs[:, 1]] + eps, (g[pairs[:, 0]] + g[pairs[:, 1]])[..., None])[..., 0]
+def _best_pair_inliers(N, g, Y, x, pairs, thr: float) -> np.ndarray:
+    """The inliers of the best two-point hypothesis, all hypotheses solved at once."""
+    cs = np.linalg.solve(N[pairs[:, 0]] + N[pairs[:, 1]] + _EPS3,
+                         (g[pairs[:, 0]] + g[pairs[:, 1]])[..., None])[..., 0]
     Z = Y[None, :, :] - cs[:, None, :]
     with np.errstate(divide="ignore", invalid="ignore"):
         d = Z[..., :2] / Z[..., 2:3] - x[None]
     inl_all = (d[..., 0] ** 2 + d[..., 1] ** 2 < thr * thr) & (Z[..., 2] > 0)
-    best_inl = inl_all[int(np.argmax(inl_all.sum(axis=1)))]
-    if best_inl.sum() < 3:
-        return None, best_inl
-    c = solve(best_inl)
-    for _ in range(3):  # reweight by 1/depth: algebraic -> reprojection error
-        r, z = residual(c)
-        inl = r < thr
-        if inl.sum() < 3:
-            return None, inl
-        c = solve(inl, 1.0 / np.maximum(z[inl], 1e-6) ** 2)
-    inl = residual(c)[0] < thr
-    return R_wc @ c, inl
+    return inl_all[int(np.argmax(inl_all.sum(axis=1)))]
+
+
+def _solve_centre(N, g, sel, w2=None) -> np.ndarray:
+    if w2 is None:
+        return np.linalg.solve(N[sel].sum(0) + _EPS3, g[sel].sum(0))
+    return np.linalg.solve(np.einsum("n,nij->ij", w2, N[sel]) + _EPS3, w2 @ g[sel])
+
+
+def _centre_residual(Y, x, c) -> tuple[np.ndarray, np.ndarray]:
+    """Reprojection error of each point from centre ``c`` (inf behind the camera), and its depth."""
+    Z = Y - c
+    with np.errstate(divide="ignore", invalid="ignore"):
+        d = Z[:, :2] / Z[:, 2:3] - x
+    r = np.sqrt(d[:, 0] ** 2 + d[:, 1] ** 2)
+    return np.where(Z[:, 2] > 0, r, np.inf), Z[:, 2]
 
 
 def pnp(X, x, prev, thr: float, seed: int = 0):
