@@ -12,6 +12,7 @@ TESTS = ROOT / "tests"
 CONCERNS = {
     "test_imports.py": "the import graph of the whole package",
     "test_layout.py": "this mirroring",
+    "test_format_doc.py": "FORMAT.md against the writers of every format",
     "train/test_ddp.py": "two-rank training, across train.loop and train.data",
     "ingest/vo/test_real_gopro.py": "VO on the real GoPro files in tests/fixtures/gopro",
 }
